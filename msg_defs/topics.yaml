@@ -1,0 +1,144 @@
+# The ROS 2 topic contract of the ev_sim_ros suite: the single source of truth for topic names,
+# message types, rates, publishers, subscribers and the fields each topic carries (with units).
+# Nodes, the recorder, the gateway and the tests read this file; nothing here is repeated in code.
+#
+# Conventions: REP 103 (SI units, temperatures in degrees Celsius, x forward in base_link);
+# every message is stamped with the simulation step's time (step k -> k * period_s);
+# sensor_msgs/BatteryState follows its own definition (current negative while discharging,
+# percentage 0..1, NaN for what is not measured).
+# Names in sensor_msgs/JointState messages carry their unit as a suffix where it is not implied
+# by the field (position/velocity/effort), because those messages carry named signal groups.
+
+namespace: /ev
+period_s: 0.1                 # 10 Hz exchange period of every node (seed 1: signals every 0.1 s)
+frame_id: base_link           # REP 105 body frame, x forward
+qos:
+  depth: 10
+  reliability: reliable
+  durability: volatile
+
+topics:
+  driver/pedals:
+    type: sensor_msgs/msg/JointState
+    publisher: driver
+    subscribers: [powertrain]
+    fields:
+      name: [accelerator_pedal, brake_pedal]
+      position: {unit: '1', range: [0.0, 1.0], meaning: pedal travel, 0 released, 1 floored}
+
+  driver/target_speed:
+    type: geometry_msgs/msg/TwistStamped
+    publisher: driver
+    subscribers: []
+    fields:
+      twist.linear.x: {unit: m/s, meaning: driving-cycle speed at this step}
+
+  driver/status:
+    type: diagnostic_msgs/msg/DiagnosticStatus
+    publisher: driver
+    subscribers: [sim_clock]
+    fields:
+      name: {meaning: "always 'driver'"}
+      message: {meaning: "'driving' while the cycle runs, 'cycle_end' once its last sample is published"}
+      values: {meaning: "key 'step' (int) and 'cycle' (name)"}
+
+  powertrain/motor:
+    type: sensor_msgs/msg/JointState
+    publisher: powertrain
+    subscribers: []
+    fields:
+      name: [motor]
+      position: {unit: rad, meaning: rotor angle, integrated}
+      velocity: {unit: rad/s, meaning: rotor speed}
+      effort: {unit: N*m, meaning: shaft torque, negative while regenerating}
+
+  powertrain/traction_force:
+    type: geometry_msgs/msg/WrenchStamped
+    publisher: powertrain
+    subscribers: [vehicle_dynamics]
+    fields:
+      wrench.force.x: {unit: N, meaning: motor force at the tyre contact patch, negative while regenerating}
+
+  powertrain/brake_force:
+    type: geometry_msgs/msg/WrenchStamped
+    publisher: powertrain
+    subscribers: [vehicle_dynamics]
+    fields:
+      wrench.force.x: {unit: N, range: [0.0, .inf], meaning: friction brake force magnitude, opposes motion}
+
+  powertrain/power:
+    type: sensor_msgs/msg/JointState
+    publisher: powertrain
+    subscribers: [battery_pack]
+    fields:
+      name: [dc_power_w, motor_inverter_loss_w, gear_loss_w]
+      effort: {unit: W, meaning: "DC-bus power drawn by the drive (negative while regenerating), and its losses"}
+
+  vehicle/odom:
+    type: nav_msgs/msg/Odometry
+    publisher: vehicle_dynamics
+    subscribers: [driver, powertrain]
+    fields:
+      child_frame_id: {meaning: base_link}
+      pose.pose.position.x: {unit: m, meaning: distance travelled along the route}
+      twist.twist.linear.x: {unit: m/s, meaning: vehicle speed, never negative}
+
+  vehicle/accel:
+    type: geometry_msgs/msg/AccelStamped
+    publisher: vehicle_dynamics
+    subscribers: []
+    fields:
+      accel.linear.x: {unit: m/s^2, meaning: longitudinal acceleration}
+
+  battery/state:
+    type: sensor_msgs/msg/BatteryState
+    publisher: battery_pack
+    subscribers: [powertrain, bms_gateway]
+    fields:
+      voltage: {unit: V, precision: float32, meaning: pack terminal voltage (sum of the series groups)}
+      current: {unit: A, precision: float32, meaning: pack current, negative while discharging}
+      temperature: {unit: degC, precision: float32, meaning: mean cell temperature}
+      charge: {unit: Ah, precision: float32, meaning: remaining charge}
+      capacity: {unit: Ah, precision: float32, meaning: actual full capacity (SOH x design)}
+      design_capacity: {unit: Ah, precision: float32, meaning: nominal capacity}
+      percentage: {unit: '1', range: [0.0, 1.0], precision: float32, meaning: mean SOC}
+      power_supply_status: {meaning: CHARGING while current > 0, DISCHARGING while < 0, else NOT_CHARGING}
+      power_supply_health: {meaning: GOOD, OVERHEAT, COLD, OVERVOLTAGE or DEAD from the BMS limits}
+      power_supply_technology: {meaning: LION for NMC, LIFE for LiFePO4}
+      cell_voltage: {unit: V, precision: float32, meaning: "one entry per cell, series-group major (group 0 cells 0..Np-1, ...)"}
+      cell_temperature: {unit: degC, precision: float32, meaning: one entry per cell, same order}
+      location: {meaning: vehicle name}
+
+  battery/limits:
+    type: sensor_msgs/msg/JointState
+    publisher: battery_pack
+    subscribers: [powertrain, bms_gateway]
+    fields:
+      name: [charge_current_limit_a, discharge_current_limit_a, charge_power_limit_w, discharge_power_limit_w]
+      effort: {unit: A or W as the name says, meaning: BMS limits for the next step, all >= 0}
+
+  battery/status:
+    type: diagnostic_msgs/msg/DiagnosticArray
+    publisher: battery_pack
+    subscribers: [bms_gateway]
+    fields:
+      status: {meaning: "one DiagnosticStatus 'battery_pack'; values: soh, soc_min, soc_max,
+        temp_min_c, temp_max_c, temp_mean_c, cell_voltage_min_v, cell_voltage_max_v,
+        thermal_mode (off|heating|cooling), thermal_power_w, aux_current_a,
+        and fault flags over_voltage, under_voltage, over_temperature, over_current, low_soc (0|1)"}
+
+  ambient/temperature:
+    type: sensor_msgs/msg/Temperature
+    publisher: battery_pack
+    subscribers: [bms_gateway]
+    fields:
+      temperature: {unit: degC, meaning: outside air temperature}
+      variance: {meaning: 0 (known input)}
+
+  /clock:
+    type: rosgraph_msgs/msg/Clock
+    publisher: sim_clock
+    subscribers: [driver, powertrain, vehicle_dynamics, battery_pack, bms_gateway, recorder]
+    optional: true            # only with use_sim_time:=true
+    fields:
+      clock: {unit: s, meaning: simulation time, advanced one step once every node has published}
