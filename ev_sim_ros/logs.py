@@ -1,0 +1,301 @@
+"""Read the recorder's MCAP files without ROS: each signal as time and value arrays.
+
+>>> log = load('egolf_udds_20260101-120000.mcap')      # doctest: +SKIP
+>>> t, soc = log['soc']                                 # doctest: +SKIP
+>>> df = log.to_dataframe(['pack_current_a', 'soc'])    # doctest: +SKIP
+
+Signal names: the ``paper`` plan's channels carry their sampling.yaml names (``speed_mps``,
+``pack_current_a``, ``pack_voltage_v``, ``soc``, ``pack_temperature_c``, ``ambient_temperature_c``);
+topics recorded unchanged (``full`` plan) give ``<topic key>.<field path>`` per numeric field, e.g.
+``battery/state.current``, ``vehicle/odom.twist.twist.linear.x``, ``battery/state.cell_voltage``
+(2-D: one row per message), ``powertrain/power.effort.dc_power_w`` (JointState values by joint
+name) and ``battery/status.battery_pack.soh`` (diagnostic values that parse as numbers).
+Times are log times in seconds of the sim clock; :meth:`Log.time_ns` gives them exactly.
+
+A file cut short (recorder killed) is read up to its last complete chunk; ``Log.truncated`` says so.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ev_sim_ros.errors import UserError
+
+SCENARIO_RECORD = 'ev_sim_ros/scenario'
+PAPER_SIGNALS = ('speed_mps', 'pack_current_a', 'pack_voltage_v', 'soc', 'pack_temperature_c',
+                 'ambient_temperature_c')
+_MAGIC = b'\x89MCAP0\r\n'
+
+
+class Signal(NamedTuple):
+    """One signal: sample times [s] and values (1-D, or 2-D with one row per sample)."""
+
+    time_s: np.ndarray
+    value: np.ndarray
+
+
+class RawMessage(NamedTuple):
+    """One MCAP message with its channel's topic, ROS type and channel metadata."""
+
+    topic: str
+    type: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+    channel_metadata: Mapping[str, str]
+
+
+@dataclass
+class McapContents:
+    """What one file holds: messages in log-time order, schemas, metadata records, truncation."""
+
+    messages: list[RawMessage]
+    schemas: dict[str, Any]  # ROS type -> mcap Schema record
+    metadata: dict[str, dict[str, str]]
+    truncated: bool
+    topics: dict[str, str] = field(default_factory=dict)  # topic -> ROS type
+
+
+def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapContents:
+    """Read the raw messages of an MCAP file, in log-time order (stable for equal times).
+
+    A file without footer (writer killed) is read up to the last complete record, which for the
+    recorder's files is the last complete chunk.
+
+    :raises UserError: the file is missing or is not MCAP.
+    """
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    wanted = set(topics) if topics is not None else None
+    try:
+        with open(path, 'rb') as f:
+            if f.read(len(_MAGIC)) != _MAGIC:
+                raise UserError(f'{path} is not an MCAP file')
+            f.seek(0)
+            schemas: dict[int, Any] = {}
+            channels: dict[int, Any] = {}
+            metadata: dict[str, dict[str, str]] = {}
+            rows: list[RawMessage] = []
+            complete = False
+            try:
+                for record in StreamReader(f, validate_crcs=True).records:
+                    if isinstance(record, Message):
+                        channel = channels[record.channel_id]
+                        if wanted is None or channel.topic in wanted:
+                            schema = schemas.get(channel.schema_id)
+                            rows.append(RawMessage(channel.topic, schema.name if schema else '',
+                                                   record.log_time, record.publish_time, record.data,
+                                                   channel.metadata))
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Metadata):
+                        metadata[record.name] = dict(record.metadata)
+                    elif isinstance(record, Footer):
+                        complete = True
+            except (McapError, EOFError, struct.error, ValueError, KeyError) as exc:
+                if not rows and not channels:
+                    raise UserError(f'{path} is not a readable MCAP file ({exc})') from None
+    except OSError as exc:
+        raise UserError(f'cannot read {path}: {exc.strerror}') from None
+    rows.sort(key=lambda m: m.log_time_ns)
+    by_type = {s.name: s for s in schemas.values()}
+    kinds = {c.topic: (schemas[c.schema_id].name if c.schema_id in schemas else '') for c in channels.values()
+             if wanted is None or c.topic in wanted}
+    return McapContents(rows, by_type, metadata, not complete, kinds)
+
+
+@cache
+def _paper_channels() -> dict[str, Any]:
+    from ev_sim_ros.sampling import load_plans
+
+    return {s.channel: s for plan in load_plans().values() for s in plan.signals}
+
+
+@cache
+def _topic_keys() -> dict[str, str]:
+    from ev_sim_ros.contracts import topic_contract
+
+    return {spec.name: key for key, spec in topic_contract().topics.items()}
+
+
+def _numeric(value: Any) -> bool:
+    return isinstance(value, (bool, int, float, np.integer, np.floating))
+
+
+def flatten(msg: Any, prefix: str) -> Iterator[tuple[str, Any]]:
+    """(name, value) for every numeric field of a decoded message (see the module docstring)."""
+    slots = getattr(msg, '__slots__', None) or []
+    kind = type(msg).__name__
+    if kind == 'JointState':
+        for attr in ('position', 'velocity', 'effort'):
+            values = list(getattr(msg, attr))
+            for name, value in zip(msg.name, values, strict=False):
+                yield f'{prefix}.{attr}.{name}', float(value)
+        return
+    if kind == 'DiagnosticStatus':
+        yield f'{prefix}.level', _level(msg.level)
+        for kv in msg.values:
+            try:
+                yield f'{prefix}.{kv.key}', float(kv.value)
+            except ValueError:
+                continue
+        return
+    if kind == 'DiagnosticArray':
+        for status in msg.status:
+            yield from flatten(status, f'{prefix}.{status.name}')
+        return
+    for name in slots:
+        if name == 'header':
+            continue
+        value = getattr(msg, name)
+        key = f'{prefix}.{name}'
+        if _numeric(value):
+            yield key, float(value)
+        elif isinstance(value, (list, tuple, np.ndarray, bytes)) and all(_numeric(v) for v in value):
+            yield key, np.asarray(list(value), dtype=float)
+        elif hasattr(value, '__slots__'):
+            yield from flatten(value, key)
+
+
+def _level(level: Any) -> float:
+    return float(level[0] if isinstance(level, (bytes, bytearray)) else level)
+
+
+class Log(Mapping[str, Signal]):
+    """Signals of one recorded file by name; also its scenario, metadata and truncation state."""
+
+    def __init__(self, path: Path, times: dict[str, list[int]], values: dict[str, list[Any]],
+                 units: dict[str, str], metadata: dict[str, dict[str, str]], truncated: bool):
+        self.path = path
+        self._times = {k: np.asarray(v, dtype=np.int64) for k, v in times.items()}
+        self._values = {k: _stack(v) for k, v in values.items()}
+        self.units = units
+        self.metadata = metadata
+        self.truncated = truncated
+
+    @property
+    def scenario(self) -> dict[str, str]:
+        """The scenario the recorder stored (vehicle, cycle, soh, ambient_c, soc0, seed, ...)."""
+        return dict(self.metadata.get(SCENARIO_RECORD, {}))
+
+    def __getitem__(self, name: str) -> Signal:
+        """Signal ``name`` as (time_s, value)."""
+        if name not in self._times:
+            raise KeyError(f'no signal {name!r} in {self.path.name}; it has {sorted(self._times)}')
+        return Signal(self._times[name] / 1e9, self._values[name])
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._times)
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def time_ns(self, name: str) -> np.ndarray:
+        """Exact log times [ns] of signal ``name``."""
+        self[name]
+        return self._times[name]
+
+    def to_dataframe(self, names: Iterable[str] | None = None, hold: bool = False):
+        """A pandas DataFrame indexed by time [s], one column per signal (2-D signals as name[i]).
+
+        Times missing for a signal are NaN, or the previous sample if ``hold`` (sample and hold).
+        """
+        import pandas as pd
+
+        frames = []
+        for name in names if names is not None else self:
+            t, v = self[name]
+            if v.ndim == 2:
+                cols = {f'{name}[{i}]': v[:, i] for i in range(v.shape[1])}
+            else:
+                cols = {name: v}
+            frames.append(pd.DataFrame(cols, index=pd.Index(t, name='time_s')).groupby(level=0).last())
+        if not frames:
+            return pd.DataFrame(index=pd.Index([], name='time_s'))
+        df = pd.concat(frames, axis=1).sort_index()
+        return df.ffill() if hold else df
+
+
+def _stack(values: list[Any]) -> np.ndarray:
+    if values and isinstance(values[0], np.ndarray):
+        width = max(len(v) for v in values)
+        out = np.full((len(values), width), np.nan)
+        for i, v in enumerate(values):
+            out[i, :len(v)] = v
+        return out
+    return np.asarray(values, dtype=float)
+
+
+def load(path: str | Path, topics: Iterable[str] | None = None) -> Log:
+    """Load every signal of a recorder MCAP file (optionally only some topics/channels).
+
+    :raises UserError: the file cannot be read.
+    """
+    from mcap_ros2.decoder import DecoderFactory
+
+    path = Path(path)
+    contents = read_mcap(path, topics)
+    factory = DecoderFactory()
+    decoders: dict[str, Any] = {}
+    paper, keys = _paper_channels(), _topic_keys()
+    times: dict[str, list[int]] = {}
+    values: dict[str, list[Any]] = {}
+    units: dict[str, str] = {}
+    for msg in contents.messages:
+        decode = decoders.get(msg.type)
+        if decode is None:
+            schema = contents.schemas.get(msg.type)
+            decode = factory.decoder_for('cdr', schema) if schema is not None else None
+            if decode is None:
+                continue
+            decoders[msg.type] = decode
+        decoded = decode(msg.data)
+        sig = paper.get(msg.topic)
+        if sig is not None:
+            from ev_sim_ros.sampling import get_field
+
+            pairs = [(sig.name, float(get_field(decoded, sig.target)))]
+            units[sig.name] = sig.unit
+        else:
+            pairs = flatten(decoded, keys.get(msg.topic, msg.topic))
+        for name, value in pairs:
+            times.setdefault(name, []).append(msg.log_time_ns)
+            values.setdefault(name, []).append(value)
+    return Log(path, times, values, units, contents.metadata, contents.truncated)
+
+
+# Where each paper signal is found among topics recorded unchanged (the full plan).
+def _paper_sources() -> dict[str, str]:
+    from ev_sim_ros.sampling import load_plans
+
+    return {s.name: f'{s.source.key}.{s.field}' for s in load_plans()['paper'].signals}
+
+
+def load_signals(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The paper's signals of a recorder file as name -> (time_s, value), SI units.
+
+    Keys: ``speed_mps``, ``pack_current_a``, ``pack_voltage_v``, ``soc`` (0..1),
+    ``pack_temperature_c``, ``ambient_temperature_c`` — those present in the file. They come from
+    the ``paper`` channels (Table I sampling) when recorded, otherwise from the full-plan source
+    fields at their native 10 Hz.
+    """
+    log = load(path)
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for name, source in _paper_sources().items():
+        if name in log:
+            out[name] = tuple(log[name])
+        elif source in log:
+            out[name] = tuple(log[source])
+    return out
