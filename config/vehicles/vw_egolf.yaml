@@ -1,0 +1,104 @@
+# Volkswagen e-Golf, 2017-2020 facelift: 35.8 kWh, 88s3p Samsung SDI 37 Ah NMC prismatic cells,
+# 100 kW PMSM, single-speed gear. The vehicle seed 1 (Gallo et al. 2023) models.
+#
+# Source tags (full list in config/vehicles/SOURCES.md, compiled from public data):
+#   [S1] VW newsroom 2014 e-Golf battery; [S6] Automotive Design & Production 11/2014 (EEM-85 PMSM,
+#   12,000 rpm, 264 cells); [S7] VW's W. Schweigert quoted on Cd 0.28; [S14] heise 11/2016
+#   (100 kW, 290 Nm, 35.8 kWh); [S17-S19] 37 Ah Samsung cells, same package; [S21] INL e-Golf
+#   test sheet (3p, 75 Ah pack); [S22] 2019 e-Golf OBD captures (88 cell voltages, 9-10 mV spread);
+#   [S24] SimSES Samsung SDI 94 Ah NMC model (same maker and generation as the 37 Ah cell);
+#   [S35] 2012 prototype drive (about 60 kW regen in B); seed 1 = Gallo et al. 2023.
+# "estimate" marks values not found in public sources, with the reasoning.
+
+name: vw_egolf
+description: VW e-Golf 2017-2020, 35.8 kWh 88s3p NMC, 100 kW PMSM
+
+body:
+  mass_kg: 1615                 # EU unladen mass: 1,540 kg DIN (estimate: 2014's 1,510 kg [S1] + ~10 kg larger pack [S37] + facelift) + 75 kg driver and luggage (RL 92/21/EEC)
+  drag_coefficient: 0.28        # [S7] VW e-mobility lead, "10 % better than Golf VII"
+  frontal_area_m2: 2.19         # estimate: 0.85 x width 1.80 m x height 1.45 m (Golf VII body)
+  rolling_resistance: 0.008     # estimate: low-rolling-resistance 205/55 R16 tyres [S9], typical LRR range 0.007-0.009
+  wheel_radius_m: 0.307         # estimate: 97 % of the 0.316 m unloaded radius of a 205/55 R16 tyre
+  wheel_inertia_kgm2: 3.2       # estimate: four 16-inch wheel+tyre sets of ~17 kg, radius of gyration ~0.22 m (4 x 0.8 kg m^2)
+  max_brake_force_n: 14000      # estimate: ~0.9 g tyre-limited deceleration of 1,615 kg
+  air_density_kgpm3: 1.204      # dry air at 20 degC and 1013 hPa (ISO 2533 / ideal gas)
+
+environment:
+  wind_speed_mps: 4.0           # seed 1: a 4 m/s head-wind added to the opposing forces
+
+driver:
+  kp_per_s: 2.0                 # estimate: tuned for < 1 km/h RMS tracking error on UDDS with the 0.2 s signal delay of the node coupling
+  ki_per_s2: 0.5                # estimate: removes the steady error from road-load mismatch within ~5 s
+  standstill_brake_pedal: 0.3   # estimate: holds the car at rest (0.3 x 14 kN), as a driver's foot on the brake
+  feedforward: true             # the driver reads the cycle ahead (as on a dynamometer screen)
+
+motor:
+  kind: pmsm                    # [S6] permanent-magnet synchronous, water-cooled
+  peak_torque_nm: 290           # [S14]
+  peak_power_w: 100000          # [S14] 100 kW (136 PS)
+  max_speed_rpm: 12000          # [S6]
+  regen_peak_torque_nm: 290     # estimate: same torque envelope in generating mode (typical of PMSM drives)
+  regen_peak_power_w: 60000     # [S35] about 60 kW regen in "B" (2012 prototype); production taken the same
+  regen_fade_start_mps: 3.0     # estimate: regen faded out below ~11 km/h, as EVs blend to friction near standstill
+  regen_fade_end_mps: 0.5       # estimate: no regen below 1.8 km/h
+  copper_loss_w_per_nm2: 0.06   # estimate: ~5 kW copper loss at 290 Nm (95 % machine efficiency at peak torque and ~4,000 rpm)
+  iron_loss_w_per_radps: 0.6    # estimate: ~750 W iron + windage at 12,000 rpm (1,257 rad/s)
+  inverter_loss_fraction: 0.02  # estimate: 98 % inverter efficiency (IGBT traction inverters, 97-99 %)
+  standby_loss_w: 100           # estimate: inverter gate drive and control while the drive is active
+  rotor_inertia_kgm2: 0.035     # estimate: 100 kW class PMSM rotor (~0.03-0.05 kg m^2)
+
+drivetrain:
+  gear_ratio: 9.75              # estimate: not published; 12,000 rpm / 9.75 x 0.3075 m gives 142.7 km/h, matching the 140-150 km/h top speed [S14]
+  gear_efficiency: 0.97         # estimate: single-stage helical reduction with differential (EQ270 type [S5])
+
+cell:
+  chemistry: nmc                # [S16] NMC/graphite; Samsung SDI [S17-S19]
+  capacity_ah: 37               # [S17-S19]
+  # OCV at 25 degC: SimSES parametric curve of the Samsung SDI 94 Ah NMC111 cell [S24], evaluated at
+  # these SOCs; within 25 mV of rest voltages measured on a 2019 e-Golf [S22].
+  ocv_soc: [0.00, 0.02, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30, 0.35, 0.40, 0.45, 0.50,
+            0.55, 0.60, 0.65, 0.70, 0.75, 0.80, 0.85, 0.90, 0.95, 0.98, 1.00]
+  ocv_v: [3.238, 3.353, 3.441, 3.490, 3.523, 3.553, 3.580, 3.604, 3.627, 3.649, 3.671, 3.694,
+          3.719, 3.747, 3.780, 3.818, 3.861, 3.911, 3.964, 4.021, 4.076, 4.108, 4.127]
+  entropic_coefficient_v_per_k: -0.0001  # estimate: NMC/graphite dU/dT lies within -0.4..+0.2 mV/K over SOC (Viswanathan et al., J. Power Sources 195, 2010)
+  r0_ohm: 0.0019                # estimate: SimSES 94 Ah value 0.75 mOhm [S24] scaled by capacity 94/37
+  r1_ohm: 0.0008                # estimate: polarisation resistance ~40 % of R0, typical of large prismatic NMC cells
+  tau1_s: 30.0                  # estimate: diffusion/polarisation time constant of tens of seconds
+  arrhenius_temperature_k: 3500 # estimate: Ea ~29 kJ/mol (Ea/R), within the 20-35 kJ/mol reported for Li-ion ohmic/charge-transfer resistance
+  reference_temp_c: 25.0        # temperature at which r0_ohm, r1_ohm and the OCV table hold
+  v_min: 2.75                   # [S24] SDI 94 Ah spec 2.75 V (ev-power.eu)
+  v_max: 4.15                   # [S24] SDI 94 Ah spec 4.15 V
+  max_discharge_current_a: 185  # estimate: 5 C, the continuous rating reported for VW's 25 Ah module cells [S45]
+  max_charge_current_a: 74      # estimate: 2 C; 60 kW regen at 330 V needs 61 A per cell
+  mass_kg: 0.85                 # estimate: 136 Wh at ~160 Wh/kg
+  specific_heat_j_per_kgk: 1000 # [S24] SimSES model parameter
+
+pack:
+  series: 88                    # [S22] 88 cell-voltage channels measured on a 2019 car
+  parallel: 3                   # [S21] 75.0 Ah pack of 25 Ah cells; 264 cells [S1]
+  capacity_spread: 0.01         # estimate: 1 % relative standard deviation of new cells' capacity
+  resistance_spread: 0.05       # estimate: 5 % standard deviation for a new pack (aged e-Golf packs show up to 2x [S23])
+  soc_spread: 0.005             # estimate: 0.5 % SOC between series groups gives the ~10 mV cell spread seen in [S22]
+  max_temp_c: 55.0              # estimate: over-temperature fault threshold typical of NMC BMS designs (45-60 degC)
+  low_soc: 0.10                 # estimate: low-SOC warning at 10 %, as EV range warnings
+
+thermal:
+  heat_on_below_c: 30.0         # seed 1: keep the pack between 30 and 40 degC
+  heat_off_above_c: 32.0        # estimate: 2 K hysteresis above the lower bound
+  cool_off_below_c: 38.0        # estimate: 2 K hysteresis below the upper bound
+  cool_on_above_c: 40.0         # seed 1
+  heater_power_w: 5000          # estimate: 5 kW high-voltage PTC coolant heater class
+  cooler_power_w: 4000          # estimate: heat removed by a refrigerant chiller of a compact EV
+  cooler_cop: 2.5               # estimate: chiller coefficient of performance 2-3
+  pump_power_w: 60              # estimate: 12 V coolant pump, supplied from HV through the DC/DC
+  coolant_heat_capacity_j_per_k: 20000  # estimate: ~5 l water/glycol (3.6 kJ/(kg K)) plus cooling plates
+  coolant_max_temp_c: 60.0      # estimate: heater cut-out to protect the cells
+  coolant_min_temp_c: 10.0      # estimate: chiller cut-out (no condensation)
+  cell_coolant_conductance_w_per_k: 0.5   # estimate: 132 W/K pack-to-plate for 264 cells
+  cell_ambient_conductance_w_per_k: 0.1   # estimate: 26 W/K enclosure-to-air for the pack
+
+aging:
+  resistance_growth_per_soh_loss: 2.5  # estimate: R = R_new (1 + 2.5 (1 - SOH)), +50 % at SOH 0.8, the magnitude reported for NMC cells (Schmalstieg et al., J. Power Sources 257, 2014)
+
+auxiliaries:
+  current_a: 5.5                # seed 1: 5.5 A offset for air-conditioning, lights, radio, steering

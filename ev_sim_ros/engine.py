@@ -1,0 +1,205 @@
+"""In-process runtime: the four subsystems stepped in one loop, coupled exactly as the ROS nodes are.
+
+At step k every subsystem uses the other subsystems' published outputs of step k-1, passed at the
+precision of the message that carries them on ROS (``precision: float32`` fields of
+msg_defs/topics.yaml are rounded to float32 here too). The node suite in lockstep therefore
+reproduces these numbers; :class:`Engine` is also the test oracle for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ev_sim_ros.contracts import topic_contract
+from ev_sim_ros.model.battery_pack import BatteryPack
+from ev_sim_ros.model.cycle import Cycle, load_cycle
+from ev_sim_ros.model.driver import Driver
+from ev_sim_ros.model.params import VehicleParams, load_vehicle
+from ev_sim_ros.model.powertrain import Powertrain
+from ev_sim_ros.model.signals import DriverOutput, PackOutput, PowertrainOutput, VehicleOutput
+from ev_sim_ros.model.vehicle_dynamics import VehicleDynamics
+
+THERMAL_MODES = ('off', 'heating', 'cooling')
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Inputs of one drive; ``None`` fields take the vehicle file's defaults."""
+
+    vehicle: VehicleParams
+    cycle: Cycle
+    soh: float = 1.0
+    ambient_c: float = 20.0
+    soc0: float = 0.8
+    aux_current_a: float | None = None
+    seed: int = 1
+    pack_temp0_c: float | None = None
+    wind_mps: float | None = None
+    lumped: bool = False
+
+    @classmethod
+    def from_names(cls, vehicle: str = 'vw_egolf', cycle: str = 'udds', **kwargs: Any) -> Scenario:
+        """Build a scenario from a vehicle and a cycle given by built-in name or file path."""
+        return cls(vehicle=load_vehicle(vehicle), cycle=load_cycle(cycle), **kwargs)
+
+    @property
+    def aux_a(self) -> float:
+        """Auxiliary current in force (A)."""
+        return self.vehicle.auxiliaries.current_a if self.aux_current_a is None else float(self.aux_current_a)
+
+    def metadata(self) -> dict[str, str]:
+        """Scenario description as text (for logs and file metadata)."""
+        from ev_sim_ros import __version__
+
+        return {
+            'vehicle': self.vehicle.name, 'cycle': self.cycle.name, 'soh': repr(self.soh),
+            'ambient_c': repr(self.ambient_c), 'soc0': repr(self.soc0), 'aux_current_a': repr(self.aux_a),
+            'seed': str(self.seed), 'lumped': str(self.lumped), 'software_version': __version__,
+        }
+
+
+def build_driver(s: Scenario) -> Driver:
+    """The scenario's driver subsystem (as the driver node builds it)."""
+    return Driver(s.vehicle, s.cycle, wind_mps=s.wind_mps)
+
+
+def build_powertrain(s: Scenario) -> Powertrain:
+    """The scenario's powertrain subsystem."""
+    return Powertrain(s.vehicle, dt_s=s.cycle.step_s)
+
+
+def build_vehicle_dynamics(s: Scenario) -> VehicleDynamics:
+    """The scenario's vehicle-dynamics subsystem."""
+    return VehicleDynamics(s.vehicle, s.cycle, wind_mps=s.wind_mps, dt_s=s.cycle.step_s)
+
+
+def build_battery_pack(s: Scenario) -> BatteryPack:
+    """The scenario's battery-pack subsystem."""
+    return BatteryPack(s.vehicle, soh=s.soh, soc0=s.soc0, ambient_c=s.ambient_c, aux_current_a=s.aux_a,
+                       seed=s.seed, temp0_c=s.pack_temp0_c, lumped=s.lumped, dt_s=s.cycle.step_s)
+
+
+def _voltage_precision() -> type:
+    spec = topic_contract().topic('battery/state').fields['voltage']
+    return np.float32 if spec.get('precision') == 'float32' else float
+
+
+def message_voltage(voltage_v: float, _cast: list = []) -> float:  # noqa: B006 - cached cast
+    """The pack voltage as the powertrain receives it on battery/state (float32 on the wire)."""
+    if not _cast:
+        _cast.append(_voltage_precision())
+    return float(_cast[0](voltage_v))
+
+
+SIGNALS = (
+    'time_s', 'target_speed_mps', 'speed_mps', 'distance_m', 'accel_mps2', 'accelerator_pedal',
+    'brake_pedal', 'motor_speed_radps', 'motor_torque_nm', 'traction_force_n', 'brake_force_n',
+    'dc_power_w', 'motor_inverter_loss_w', 'gear_loss_w', 'wheel_work_j', 'pack_voltage_v',
+    'pack_current_a', 'soc', 'charge_ah', 'temp_mean_c', 'temp_min_c', 'temp_max_c', 'coolant_temp_c',
+    'thermal_mode', 'thermal_power_w', 'aux_power_w', 'delivered_power_w', 'charge_current_limit_a',
+    'discharge_current_limit_a', 'charge_power_limit_w', 'discharge_power_limit_w', 'ambient_c',
+)
+CELL_SIGNALS = ('cell_voltage_v', 'cell_temp_c', 'cell_soc', 'cell_current_a')
+
+
+@dataclass
+class Result:
+    """Signals on the 0.1 s grid (one array per name in SIGNALS) and per-cell arrays."""
+
+    scenario: Scenario
+    signals: dict[str, np.ndarray]
+    cells: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    def to_dataframe(self):
+        """The signals as a pandas DataFrame (thermal_mode as text)."""
+        import pandas as pd
+
+        df = pd.DataFrame(self.signals)
+        df['thermal_mode'] = pd.Categorical.from_codes(df['thermal_mode'].astype(int), THERMAL_MODES)
+        return df
+
+
+class Engine:
+    """Run a :class:`Scenario` through the four subsystems in one process."""
+
+    def __init__(self, scenario: Scenario, *, record_cells: bool = True) -> None:
+        self.scenario = scenario
+        self.driver = build_driver(scenario)
+        self.powertrain = build_powertrain(scenario)
+        self.vehicle = build_vehicle_dynamics(scenario)
+        self.pack = build_battery_pack(scenario)
+        self.record_cells = record_cells
+        self.k = 0
+        self.outputs: tuple[DriverOutput, PowertrainOutput, VehicleOutput, PackOutput] = (
+            self.driver.initial(), self.powertrain.initial(), self.vehicle.initial(), self.pack.initial())
+
+    def step(self) -> tuple[DriverOutput, PowertrainOutput, VehicleOutput, PackOutput]:
+        """Advance all subsystems from step k to k+1, each on the others' step-k outputs."""
+        drv, pt, veh, pack = self.outputs
+        self.k += 1
+        new = (
+            self.driver.step(self.k, veh.speed_mps),
+            self.powertrain.step(drv.accelerator_pedal, drv.brake_pedal, veh.speed_mps,
+                                 message_voltage(pack.voltage_v), pack.limits),
+            self.vehicle.step(pt.traction_force_n, pt.brake_force_n),
+            self.pack.step(pt.dc_power_w, self.scenario.ambient_c),
+        )
+        self.outputs = new
+        return new
+
+    def run(self, progress: bool = False) -> Result:
+        """Run the whole cycle; ``progress`` shows a progress bar on long runs."""
+        n = self.scenario.cycle.n_steps
+        sig = {name: np.empty(n) for name in SIGNALS}
+        cells: dict[str, np.ndarray] = {}
+        if self.record_cells:
+            shape = (n, self.pack.n_series, self.pack.n_parallel)
+            cells = {name: np.empty(shape, dtype=np.float32) for name in CELL_SIGNALS}
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n, unit='step', desc=f'{self.scenario.vehicle.name} {self.scenario.cycle.name}',
+                       mininterval=0.5, leave=False)
+        time_s = self.scenario.cycle.time_s
+        for k in range(n):
+            out = self.outputs if k == 0 else self.step()
+            self._record(sig, cells, k, time_s[k], out)
+            if bar is not None and k % 1000 == 0:
+                bar.update(min(1000, n - k))
+        if bar is not None:
+            bar.close()
+        return Result(self.scenario, sig, cells)
+
+    @staticmethod
+    def _record(sig: dict, cells: dict, k: int, t: float, out: tuple) -> None:
+        drv, pt, veh, pack = out
+        lim = pack.limits
+        row = (
+            t, drv.target_speed_mps, veh.speed_mps, veh.distance_m, veh.accel_mps2, drv.accelerator_pedal,
+            drv.brake_pedal, pt.motor_speed_radps, pt.motor_torque_nm, pt.traction_force_n, pt.brake_force_n,
+            pt.dc_power_w, pt.motor_inverter_loss_w, pt.gear_loss_w, veh.wheel_work_j, pack.voltage_v,
+            pack.current_a, pack.soc, pack.charge_ah, pack.temp_mean_c, pack.temp_min_c, pack.temp_max_c,
+            pack.coolant_temp_c, THERMAL_MODES.index(pack.thermal_mode), pack.thermal_power_w,
+            pack.aux_power_w, pack.delivered_power_w, lim.charge_current_limit_a,
+            lim.discharge_current_limit_a, lim.charge_power_limit_w, lim.discharge_power_limit_w,
+            pack.ambient_c,
+        )
+        for name, value in zip(SIGNALS, row, strict=True):
+            sig[name][k] = value
+        if cells:
+            cells['cell_voltage_v'][k] = pack.cell_voltage_v
+            cells['cell_temp_c'][k] = pack.cell_temp_c
+            cells['cell_soc'][k] = pack.cell_soc
+            cells['cell_current_a'][k] = pack.cell_current_a
+
+
+def simulate(vehicle: str = 'vw_egolf', cycle: str = 'udds', **kwargs: Any) -> Result:
+    """Convenience: build a scenario by names and run it."""
+    return Engine(Scenario.from_names(vehicle, cycle, **kwargs)).run()

@@ -1,0 +1,203 @@
+"""Multi-cell battery pack: N_s series groups of N_p parallel equivalent-circuit cells.
+
+Cells in a group share the group's voltage and split its current by their conductance
+(``I_i = (V_g - E_i) / R0_i``), so each group reduces exactly to a Thevenin source
+``E_g + R_g I`` and the pack to ``E + R I`` with ``E, R`` summed over the groups. The load (drive
+power, thermal-system power, auxiliary current) then gives the pack current in closed form.
+Aggregates follow seed 1: pack voltage = sum over the series groups, pack current, mean SOC,
+mean/min/max temperature. The BMS limits (voltage window, cell current rating, SOC taper) bound
+the current; a request beyond them is derated and flagged, never turned into an impossible state.
+
+A lumped option simulates one equivalent cell that stands for every cell (for comparisons).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ev_sim_ros.model import aging
+from ev_sim_ros.model.cell import KELVIN, CellModel
+from ev_sim_ros.model.params import VehicleParams
+from ev_sim_ros.model.signals import PackFaults, PackLimits, PackOutput
+from ev_sim_ros.model.thermal import ThermalSystem
+
+SOC_TAPER = 0.02          # limits fall linearly to zero over the last 2 % SOC at either end
+VOLTAGE_FAULT_MARGIN_V = 0.01
+
+
+class BatteryPack:
+    """State and step of the pack; ``step(dc_power_w, ambient_c)`` advances it one period."""
+
+    def __init__(self, vehicle: VehicleParams, *, soh: float, soc0: float, ambient_c: float,
+                 aux_current_a: float, seed: int, temp0_c: float | None = None, lumped: bool = False,
+                 dt_s: float = 0.1) -> None:
+        if not 0.0 <= soc0 <= 1.0:
+            from ev_sim_ros.errors import ConfigError
+
+            raise ConfigError(f'soc0 {soc0} is out of range: give a fraction between 0 and 1 (e.g. 0.8)')
+        self.vehicle = vehicle
+        self.cell = CellModel(vehicle.cell)
+        self.dt_s = dt_s
+        self.soh = aging.check_soh(soh)
+        self.aux_current_a = float(aux_current_a)
+        pk, c = vehicle.pack, vehicle.cell
+        self.n_series, self.n_parallel = pk.series, pk.parallel
+        self.lumped = lumped
+        shape = (1, 1) if lumped else (pk.series, pk.parallel)
+        # multiplicity: how many series groups / parallel cells one array entry stands for
+        self.m_series = pk.series if lumped else 1
+        self.m_parallel = pk.parallel if lumped else 1
+        rng = np.random.default_rng(seed)
+        cap = np.ones(shape)
+        res = np.ones(shape)
+        soc_off = np.zeros((shape[0], 1))
+        if not lumped:
+            cap = 1.0 + pk.capacity_spread * rng.standard_normal(shape)
+            cap /= cap.mean(axis=1, keepdims=True)  # every group holds exactly N_p x SOH x C_nom
+            res = np.exp(pk.resistance_spread * rng.standard_normal(shape))
+            soc_off = pk.soc_spread * rng.standard_normal((shape[0], 1))
+            soc_off -= soc_off.mean()
+            span = max(float(-soc_off.min()) / max(soc0, 1e-12), float(soc_off.max()) / max(1.0 - soc0, 1e-12))
+            if span > 1.0:
+                soc_off /= span  # keep every group within 0..1 and the mean exactly soc0
+        self.design_capacity_ah = vehicle.design_capacity_ah
+        self.capacity_ah = aging.actual_capacity_ah(self.design_capacity_ah, self.soh)
+        self.cell_capacity_as = 3600.0 * aging.actual_capacity_ah(c.capacity_ah, self.soh) * cap
+        rfac = aging.resistance_factor(self.soh, vehicle.aging.resistance_growth_per_soh_loss)
+        self.r0_ref = c.r0_ohm * rfac * res
+        self.r1_ref = c.r1_ohm * rfac * res
+        self.soc = np.broadcast_to(soc0 + soc_off, shape).copy()
+        self.v_rc = np.zeros(shape)
+        self.rc_decay = self.cell.rc_decay(dt_s)
+        self.thermal = ThermalSystem(vehicle.thermal, c, shape, self.m_series * self.m_parallel,
+                                     ambient_c if temp0_c is None else temp0_c)
+        self.ambient_c = float(ambient_c)
+        self._refresh()
+        self._limits = self._compute_limits()
+        self._last = self._output(np.zeros(shape), self._group_e, 0.0, self.thermal.mode, 0.0, False)
+
+    # -- equations -----------------------------------------------------------------------------
+    def _refresh(self) -> None:
+        """Recompute per-cell EMF/resistance and the group and pack Thevenin equivalents."""
+        temp = self.thermal.temp_c
+        self._ocv = self.cell.ocv_v(self.soc, temp)
+        tf = self.cell.temperature_factor(temp)
+        self._r0 = self.r0_ref * tf
+        self._r1 = self.r1_ref * tf
+        self._emf = self._ocv + self.v_rc
+        g = 1.0 / self._r0
+        self._g = g
+        gsum = g.sum(axis=1) * self.m_parallel
+        self._group_r = 1.0 / gsum
+        self._group_e = (self._emf * g).sum(axis=1) * self.m_parallel * self._group_r
+        self._pack_e = self.m_series * float(self._group_e.sum())
+        self._pack_r = self.m_series * float(self._group_r.sum())
+
+    def _compute_limits(self) -> PackLimits:
+        c = self.vehicle.cell
+        n_p = self.n_parallel
+        ge, gr = self._group_e, self._group_r
+        soc_min, soc_max = float(self.soc.min()), float(self.soc.max())
+        dis = min(n_p * c.max_discharge_current_a, float(((ge - c.v_min) / gr).min()))
+        dis *= min(1.0, max(0.0, soc_min / SOC_TAPER))
+        chg = min(n_p * c.max_charge_current_a, float(((c.v_max - ge) / gr).min()))
+        chg *= min(1.0, max(0.0, (1.0 - soc_max) / SOC_TAPER))
+        dis, chg = max(dis, 0.0), max(chg, 0.0)
+        e, r = self._pack_e, self._pack_r
+        return PackLimits(
+            charge_current_limit_a=chg,
+            discharge_current_limit_a=dis,
+            charge_power_limit_w=(e + r * chg) * chg,
+            discharge_power_limit_w=max((e - r * dis) * dis, 0.0),
+        )
+
+    def _solve_current(self, load_w: float) -> tuple[float, bool]:
+        """Pack current for a power load plus the auxiliary current, clamped to the limits."""
+        r = self._pack_r
+        e_eff = self._pack_e - r * self.aux_current_a
+        disc = e_eff * e_eff - 4.0 * r * load_w
+        if disc < 0.0:  # more power than the pack can give at any current: deliver its maximum
+            i_load = -e_eff / (2.0 * r)
+            clamped = True
+        else:
+            i_load = -2.0 * load_w / (e_eff + math.sqrt(disc))
+            clamped = False
+        current = i_load - self.aux_current_a
+        lim = self._limits
+        if current < -lim.discharge_current_limit_a:
+            current, clamped = -lim.discharge_current_limit_a, True
+        elif current > lim.charge_current_limit_a:
+            current, clamped = lim.charge_current_limit_a, True
+        return current, clamped
+
+    # -- public API -----------------------------------------------------------------------------
+    @property
+    def limits(self) -> PackLimits:
+        """BMS limits in force for the next step."""
+        return self._limits
+
+    def initial(self) -> PackOutput:
+        """The pack at rest before the first step (step 0)."""
+        return self._last
+
+    def step(self, dc_power_w: float, ambient_c: float) -> PackOutput:
+        """Draw ``dc_power_w`` (W, positive = discharge) plus auxiliaries and thermal for one step."""
+        dt = self.dt_s
+        self.ambient_c = float(ambient_c)
+        thermal_mode = self.thermal.mode
+        thermal_w = self.thermal.electrical_power_w()
+        current, clamped = self._solve_current(dc_power_w + thermal_w)
+        group_v = self._group_e + self._group_r * current
+        cell_i = (group_v[:, None] - self._emf) * self._g
+        heat = cell_i * (group_v[:, None] - self._ocv)  # irreversible: R0 I^2 + V_rc I
+        heat += cell_i * (self.thermal.temp_c + KELVIN) * self.vehicle.cell.entropic_coefficient_v_per_k
+        self.soc += cell_i * (dt / self.cell_capacity_as)
+        self.v_rc = self.v_rc * self.rc_decay + self._r1 * cell_i * (1.0 - self.rc_decay)
+        self.thermal.step(heat, self.ambient_c, dt)
+        self._refresh()
+        self._limits = self._compute_limits()
+        self._last = self._output(cell_i, group_v, current, thermal_mode, thermal_w, clamped)
+        return self._last
+
+    def _output(self, cell_i: np.ndarray, group_v: np.ndarray, current: float, thermal_mode: str,
+                thermal_w: float, clamped: bool) -> PackOutput:
+        c, pk = self.vehicle.cell, self.vehicle.pack
+        temp = self.thermal.temp_c
+        voltage = self.m_series * float(group_v.sum())
+        group_soc = (self.soc * self.cell_capacity_as).sum(axis=1) / self.cell_capacity_as.sum(axis=1)
+        soc = float(group_soc.mean())
+        full = (self.n_series, self.n_parallel)
+        t_min, t_max = float(temp.min()), float(temp.max())
+        faults = PackFaults(
+            over_voltage=bool(group_v.max() > c.v_max + VOLTAGE_FAULT_MARGIN_V),
+            under_voltage=bool(group_v.min() < c.v_min - VOLTAGE_FAULT_MARGIN_V),
+            over_temperature=t_max > pk.max_temp_c,
+            over_current=clamped,
+            low_soc=soc < pk.low_soc,
+        )
+        return PackOutput(
+            voltage_v=voltage,
+            current_a=current,
+            soc=soc,
+            charge_ah=soc * self.capacity_ah,
+            capacity_ah=self.capacity_ah,
+            design_capacity_ah=self.design_capacity_ah,
+            soh=self.soh,
+            temp_mean_c=float(temp.mean()),
+            temp_min_c=t_min,
+            temp_max_c=t_max,
+            cell_voltage_v=np.broadcast_to(group_v[:, None], full).copy(),
+            cell_temp_c=np.broadcast_to(temp, full).copy(),
+            cell_soc=np.broadcast_to(self.soc, full).copy(),
+            cell_current_a=np.broadcast_to(cell_i, full).copy(),
+            limits=self._limits,
+            faults=faults,
+            thermal_mode=thermal_mode,
+            thermal_power_w=thermal_w,
+            coolant_temp_c=self.thermal.coolant_temp_c,
+            aux_power_w=voltage * self.aux_current_a,
+            delivered_power_w=-voltage * current,
+            ambient_c=self.ambient_c,
+        )

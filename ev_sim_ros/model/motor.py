@@ -1,0 +1,177 @@
+"""Traction motors in torque-control mode: the e-Golf's PMSM with its loss model, and seed 2's DC
+motor fed by a chopper.
+
+Both expose the same interface to the powertrain: the torque envelope at a rotor speed, the
+torque bound that keeps the DC power within the pack's limits, and ``apply`` which turns a
+torque command into the shaft torque actually produced, the DC power drawn and the loss.
+Speeds in rad/s, torques in N*m, powers in W (DC power positive when drawn from the pack).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ev_sim_ros.model.params import DcMotorParams, PmsmParams
+
+RPM = 2.0 * math.pi / 60.0
+
+
+@dataclass(frozen=True)
+class MotorResult:
+    """What one step of the motor produced (averages over the step)."""
+
+    torque_nm: float
+    dc_power_w: float
+    loss_w: float
+
+
+def _quadratic_root(a: float, b: float, c: float) -> float | None:
+    """Larger real root of a x^2 + b x + c = 0 (a >= 0), or None."""
+    if a <= 0.0:
+        return -c / b if b != 0.0 else None
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return None
+    return (-b + math.sqrt(disc)) / (2.0 * a)
+
+
+class PmsmMotor:
+    """PMSM + inverter: peak torque below base speed, peak power above, loss = copper + iron +
+    inverter + standby (loss model coefficients from the vehicle file)."""
+
+    def __init__(self, p: PmsmParams) -> None:
+        self.p = p
+        self.max_speed_radps = p.max_speed_rpm * RPM
+
+    def max_drive_torque_nm(self, omega: float) -> float:
+        """Motoring torque envelope at rotor speed ``omega``."""
+        if omega >= self.max_speed_radps:
+            return 0.0
+        p = self.p
+        return p.peak_torque_nm if omega * p.peak_torque_nm <= p.peak_power_w else p.peak_power_w / omega
+
+    def max_regen_torque_nm(self, omega: float) -> float:
+        """Generating torque envelope (magnitude) at rotor speed ``omega``."""
+        p = self.p
+        if omega * p.regen_peak_torque_nm <= p.regen_peak_power_w:
+            return p.regen_peak_torque_nm
+        return p.regen_peak_power_w / omega
+
+    def loss_w(self, torque_nm: float, omega: float) -> float:
+        """Motor + inverter loss at an operating point; zero when idle at standstill."""
+        p = self.p
+        if torque_nm == 0.0 and omega == 0.0:
+            return 0.0
+        return (p.copper_loss_w_per_nm2 * torque_nm * torque_nm + p.iron_loss_w_per_radps * omega
+                + p.inverter_loss_fraction * abs(torque_nm * omega) + p.standby_loss_w)
+
+    def drive_torque_bound_nm(self, omega: float, power_limit_w: float) -> float:
+        """Largest motoring torque whose DC power stays within ``power_limit_w``."""
+        p = self.p
+        fixed = p.iron_loss_w_per_radps * omega + p.standby_loss_w
+        root = _quadratic_root(p.copper_loss_w_per_nm2, omega * (1.0 + p.inverter_loss_fraction),
+                               fixed - power_limit_w)
+        return max(root or 0.0, 0.0)
+
+    def regen_torque_bound_nm(self, omega: float, power_limit_w: float) -> float:
+        """Largest generating torque (magnitude) whose returned DC power stays within the limit."""
+        p = self.p
+        a = p.copper_loss_w_per_nm2
+        b = -(1.0 - p.inverter_loss_fraction) * omega
+        c = p.iron_loss_w_per_radps * omega + p.standby_loss_w + power_limit_w
+        disc = b * b - 4.0 * a * c
+        if a <= 0.0 or disc < 0.0:
+            return math.inf  # the losses alone keep the returned power within the limit
+        return max((-b - math.sqrt(disc)) / (2.0 * a), 0.0)
+
+    def apply(self, torque_cmd_nm: float, omega: float, bus_voltage_v: float, dt_s: float) -> MotorResult:
+        """Torque control is ideal at 10 Hz for a PMSM (current loop in the kHz range)."""
+        loss = self.loss_w(torque_cmd_nm, omega)
+        return MotorResult(torque_cmd_nm, torque_cmd_nm * omega + loss, loss)
+
+
+class DcChopperMotor:
+    """Separately excited DC motor and two-quadrant chopper (seed 2, eqs. 4-8).
+
+    Armature: ``U_ch - e_a = R i_a + L di_a/dt`` with ``U_ch = d U_bat`` and ``e_a = k(w) w``;
+    torque ``T = k(w) i_a``; chopper (battery-side) current ``i_ch = d i_a``; lossless chopper as
+    in seed 2. The field is weakened above base speed (``k = k0 w_base / w``) so the motor reaches
+    highway speeds at a 250 V bus. A current controller picks the duty ``d`` in [-1, 1] each step
+    so that the armature current reaches the torque command's current at the end of the step; the
+    armature ODE is solved exactly over the step (its time constant L/R is far below 0.1 s).
+    """
+
+    def __init__(self, p: DcMotorParams) -> None:
+        self.p = p
+        self.base_speed_radps = p.base_speed_rpm * RPM
+        self.max_speed_radps = p.max_speed_rpm * RPM
+        self.armature_current_a = 0.0
+        self.duty = 0.0
+        self._tau_s = p.armature_inductance_h / p.armature_resistance_ohm
+
+    def emf_constant(self, omega: float) -> float:
+        """k(w) in V*s/rad: constant up to base speed, then field weakening at constant power."""
+        k0 = self.p.emf_constant_vs_per_rad
+        return k0 if omega <= self.base_speed_radps else k0 * self.base_speed_radps / omega
+
+    def max_drive_torque_nm(self, omega: float) -> float:
+        """Motoring torque envelope at rotor speed ``omega`` (armature current limit)."""
+        if omega >= self.max_speed_radps:
+            return 0.0
+        return self.emf_constant(omega) * self.p.max_armature_current_a
+
+    def max_regen_torque_nm(self, omega: float) -> float:
+        """Generating torque envelope (magnitude)."""
+        return self.emf_constant(omega) * self.p.regen_max_armature_current_a
+
+    def _current_bound(self, omega: float, power_limit_w: float, sign: float) -> float:
+        """|i_a| such that (e_a + R i_a) i_a stays within the DC power limit in that direction."""
+        r, e = self.p.armature_resistance_ohm, self.emf_constant(omega) * omega
+        if sign > 0:
+            root = _quadratic_root(r, e, -power_limit_w)
+            return max(root or 0.0, 0.0)
+        # generating: i = -x, returned power (e - R x) x <= P  <=>  R x^2 - e x + P >= 0
+        disc = e * e - 4.0 * r * power_limit_w
+        return math.inf if disc < 0.0 else max((e - math.sqrt(disc)) / (2.0 * r), 0.0)
+
+    def drive_torque_bound_nm(self, omega: float, power_limit_w: float) -> float:
+        """Largest motoring torque within the DC power limit."""
+        return self.emf_constant(omega) * self._current_bound(omega, power_limit_w, 1.0)
+
+    def regen_torque_bound_nm(self, omega: float, power_limit_w: float) -> float:
+        """Largest generating torque (magnitude) within the charge power limit."""
+        return self.emf_constant(omega) * self._current_bound(omega, power_limit_w, -1.0)
+
+    def apply(self, torque_cmd_nm: float, omega: float, bus_voltage_v: float, dt_s: float) -> MotorResult:
+        """Choose the chopper duty, integrate the armature current exactly, return step averages."""
+        p = self.p
+        k = self.emf_constant(omega)
+        e = k * omega
+        r, tau = p.armature_resistance_ohm, self._tau_s
+        i0 = self.armature_current_a
+        i_ref = torque_cmd_nm / k
+        x = dt_s / tau
+        a = math.exp(-x)
+        i_ss = (i_ref - i0 * a) / (1.0 - a)  # steady current that lands on i_ref at the step's end
+        duty = (r * i_ss + e) / bus_voltage_v if bus_voltage_v > 0.0 else 0.0
+        duty = min(1.0, max(-1.0, duty))
+        i_ss = (duty * bus_voltage_v - e) / r
+        delta = i0 - i_ss
+        i_end = i_ss + delta * a
+        i_mean = i_ss + delta * (1.0 - a) / x
+        i_sq_mean = (i_ss * i_ss + 2.0 * i_ss * delta * (1.0 - a) / x
+                     + delta * delta * (1.0 - a * a) / (2.0 * x))
+        self.armature_current_a = i_end
+        self.duty = duty
+        friction_w = p.friction_loss_w_per_radps * omega
+        dc_power = duty * bus_voltage_v * i_mean  # i_ch = d * i_a (eq. 8), lossless chopper
+        magnetic_w = 0.5 * p.armature_inductance_h * (i_end * i_end - i0 * i0) / dt_s
+        torque = k * i_mean - (friction_w / omega if omega > 0.0 else 0.0)
+        loss = r * i_sq_mean + friction_w + magnetic_w  # field energy change counted with the loss
+        return MotorResult(torque, dc_power, loss)
+
+
+def build_motor(p: PmsmParams | DcMotorParams) -> PmsmMotor | DcChopperMotor:
+    """The motor model the vehicle file asks for."""
+    return PmsmMotor(p) if isinstance(p, PmsmParams) else DcChopperMotor(p)

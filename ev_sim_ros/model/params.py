@@ -1,0 +1,359 @@
+"""Vehicle parameter sets: frozen dataclasses loaded from ``config/vehicles/<name>.yaml``.
+
+Plain data, kept apart from the model (the PyBaMM habit): every number in the YAML carries a
+source comment there. The loader is strict: an unknown key (with the closest valid name), a
+missing key or an out-of-range value is refused in one line that names the key.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import typing
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from ev_sim_ros.errors import ConfigError
+from ev_sim_ros.resources import config_path
+
+INF = math.inf
+
+
+def _rng(lo: float = -INF, hi: float = INF, *, lo_open: bool = False) -> dict:
+    return {'range': (lo, hi, lo_open)}
+
+
+def positive(hi: float = INF) -> Any:
+    """A required field that must be > 0."""
+    return field(metadata=_rng(0.0, hi, lo_open=True))
+
+
+def nonneg(hi: float = INF) -> Any:
+    """A required field that must be >= 0."""
+    return field(metadata=_rng(0.0, hi))
+
+
+def bounded(lo: float, hi: float) -> Any:
+    """A required field that must lie in [lo, hi]."""
+    return field(metadata=_rng(lo, hi))
+
+
+@dataclass(frozen=True)
+class BodyParams:
+    """Vehicle body and wheels."""
+
+    mass_kg: float = positive()
+    drag_coefficient: float = positive(2.0)
+    frontal_area_m2: float = positive(20.0)
+    rolling_resistance: float = bounded(0.0, 0.1)
+    wheel_radius_m: float = positive(2.0)
+    wheel_inertia_kgm2: float = nonneg()
+    max_brake_force_n: float = positive()
+    air_density_kgpm3: float = positive(2.0)
+
+
+@dataclass(frozen=True)
+class EnvironmentParams:
+    """Default environment of a drive (overridable per scenario)."""
+
+    wind_speed_mps: float = bounded(-50.0, 50.0)
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Discrete-time PI speed controller with feed-forward; gains map speed error to acceleration."""
+
+    kp_per_s: float = nonneg(100.0)
+    ki_per_s2: float = nonneg(100.0)
+    standstill_brake_pedal: float = bounded(0.0, 1.0)
+    feedforward: bool = True
+
+
+@dataclass(frozen=True)
+class PmsmParams:
+    """Permanent-magnet synchronous machine + inverter in torque-control mode."""
+
+    kind: str
+    peak_torque_nm: float = positive()
+    peak_power_w: float = positive()
+    max_speed_rpm: float = positive()
+    regen_peak_torque_nm: float = nonneg()
+    regen_peak_power_w: float = nonneg()
+    regen_fade_start_mps: float = nonneg()
+    regen_fade_end_mps: float = nonneg()
+    copper_loss_w_per_nm2: float = nonneg()
+    iron_loss_w_per_radps: float = nonneg()
+    inverter_loss_fraction: float = bounded(0.0, 0.5)
+    standby_loss_w: float = nonneg()
+    rotor_inertia_kgm2: float = nonneg()
+
+
+@dataclass(frozen=True)
+class DcMotorParams:
+    """Separately excited DC motor fed by a two-quadrant chopper (seed 2, eqs. 4-8)."""
+
+    kind: str
+    armature_resistance_ohm: float = positive()
+    armature_inductance_h: float = positive()
+    emf_constant_vs_per_rad: float = positive()
+    base_speed_rpm: float = positive()
+    max_speed_rpm: float = positive()
+    max_armature_current_a: float = positive()
+    regen_max_armature_current_a: float = nonneg()
+    regen_fade_start_mps: float = nonneg()
+    regen_fade_end_mps: float = nonneg()
+    friction_loss_w_per_radps: float = nonneg()
+    rotor_inertia_kgm2: float = nonneg()
+
+
+@dataclass(frozen=True)
+class DrivetrainParams:
+    """Single-speed reduction gear with differential."""
+
+    gear_ratio: float = positive(50.0)
+    gear_efficiency: float = field(metadata=_rng(0.0, 1.0, lo_open=True))
+
+
+@dataclass(frozen=True)
+class CellParams:
+    """Equivalent-circuit cell: OCV(SOC, T) + R0 + one RC pair, Arrhenius temperature dependence."""
+
+    chemistry: str
+    capacity_ah: float = positive()
+    ocv_soc: tuple[float, ...]
+    ocv_v: tuple[float, ...]
+    entropic_coefficient_v_per_k: float = bounded(-0.01, 0.01)
+    r0_ohm: float = positive(1.0)
+    r1_ohm: float = positive(1.0)
+    tau1_s: float = positive()
+    arrhenius_temperature_k: float = nonneg(20000.0)
+    reference_temp_c: float = bounded(-40.0, 80.0)
+    v_min: float = positive(10.0)
+    v_max: float = positive(10.0)
+    max_discharge_current_a: float = positive()
+    max_charge_current_a: float = positive()
+    mass_kg: float = positive()
+    specific_heat_j_per_kgk: float = positive()
+
+
+@dataclass(frozen=True)
+class PackParams:
+    """Series/parallel topology and seeded cell-to-cell spread (relative standard deviations)."""
+
+    series: int = field(metadata=_rng(1, 1000))
+    parallel: int = field(metadata=_rng(1, 100))
+    capacity_spread: float = bounded(0.0, 0.2)
+    resistance_spread: float = bounded(0.0, 0.5)
+    soc_spread: float = bounded(0.0, 0.1)
+    max_temp_c: float = bounded(0.0, 100.0)
+    low_soc: float = bounded(0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    """Coolant loop, heater/chiller and the seed-1 state machine thresholds."""
+
+    heat_on_below_c: float = bounded(-40.0, 80.0)
+    heat_off_above_c: float = bounded(-40.0, 80.0)
+    cool_on_above_c: float = bounded(-40.0, 80.0)
+    cool_off_below_c: float = bounded(-40.0, 80.0)
+    heater_power_w: float = nonneg()
+    cooler_power_w: float = nonneg()
+    cooler_cop: float = positive(20.0)
+    pump_power_w: float = nonneg()
+    coolant_heat_capacity_j_per_k: float = positive()
+    coolant_max_temp_c: float = bounded(-40.0, 120.0)
+    coolant_min_temp_c: float = bounded(-40.0, 120.0)
+    cell_coolant_conductance_w_per_k: float = nonneg()
+    cell_ambient_conductance_w_per_k: float = nonneg()
+
+
+@dataclass(frozen=True)
+class AgingParams:
+    """SOH -> capacity (seed 1 eq. 1) and resistance growth."""
+
+    resistance_growth_per_soh_loss: float = nonneg(20.0)
+
+
+@dataclass(frozen=True)
+class AuxiliaryParams:
+    """Auxiliary loads as a constant current offset (seed 1: 5.5 A)."""
+
+    current_a: float = bounded(0.0, 500.0)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """A complete vehicle: body, driver, motor, drivetrain, cell, pack, thermal, aging, auxiliaries."""
+
+    name: str
+    description: str
+    body: BodyParams
+    environment: EnvironmentParams
+    driver: DriverParams
+    motor: PmsmParams | DcMotorParams
+    drivetrain: DrivetrainParams
+    cell: CellParams
+    pack: PackParams
+    thermal: ThermalParams
+    aging: AgingParams
+    auxiliaries: AuxiliaryParams
+
+    @property
+    def n_cells(self) -> int:
+        """Number of cells in the pack."""
+        return self.pack.series * self.pack.parallel
+
+    @property
+    def design_capacity_ah(self) -> float:
+        """Nominal pack capacity: parallel count x cell capacity."""
+        return self.pack.parallel * self.cell.capacity_ah
+
+
+MOTOR_KINDS = {'pmsm': PmsmParams, 'dc_chopper': DcMotorParams}
+_SECTIONS = {f.name: f for f in fields(VehicleParams)}
+
+
+def _check_keys(data: dict, allowed: list[str], where: str) -> None:
+    for key in data:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else f'; valid keys: {", ".join(allowed)}'
+            raise ConfigError(f"{where}: unknown key '{key}'{hint}")
+
+
+def _coerce(value: Any, typ: Any, key: str) -> Any:
+    if typ in (float, 'float'):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f'{key}: must be finite, got {value}')
+        return value
+    if typ in (int, 'int'):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if typ in (bool, 'bool'):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if typ in (str, 'str'):
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected text, got {value!r}")
+        return value
+    # tuple[float, ...]
+    if not isinstance(value, list | tuple) or not value:
+        raise ConfigError(f'{key}: expected a non-empty list of numbers')
+    return tuple(_coerce(v, float, f'{key}[{i}]') for i, v in enumerate(value))
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f'{where}: expected a mapping of keys to values')
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    _check_keys(data, names, where)
+    kwargs = {}
+    for f in fields(cls):
+        key = f'{where}.{f.name}'
+        if f.name not in data:
+            if f.default is not MISSING and 'range' not in f.metadata:
+                continue
+            raise ConfigError(f"{where}: missing key '{f.name}'")
+        value = _coerce(data[f.name], hints[f.name], key)
+        lim = f.metadata.get('range')
+        if lim is not None:
+            lo, hi, lo_open = lim
+            if (value <= lo if lo_open else value < lo) or value > hi:
+                lo_txt = f'> {lo}' if lo_open else f'>= {lo}'
+                raise ConfigError(f'{key}: {value} is out of range (must be {lo_txt} and <= {hi})')
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def _validate(v: VehicleParams, where: str) -> None:
+    c = v.cell
+    if len(c.ocv_soc) != len(c.ocv_v) or len(c.ocv_soc) < 2:
+        raise ConfigError(f'{where}: cell.ocv_soc and cell.ocv_v must be lists of equal length >= 2')
+    soc = np.asarray(c.ocv_soc)
+    if soc[0] != 0.0 or soc[-1] != 1.0 or np.any(np.diff(soc) <= 0):
+        raise ConfigError(f'{where}: cell.ocv_soc must rise strictly from 0 to 1')
+    if np.any(np.diff(c.ocv_v) < 0):
+        raise ConfigError(f'{where}: cell.ocv_v must not fall with SOC')
+    if not (c.v_min < c.ocv_v[-1] and c.v_max > c.ocv_v[0]):
+        raise ConfigError(f'{where}: cell.v_min/v_max do not bracket the OCV curve')
+    if c.v_max <= c.v_min:
+        raise ConfigError(f'{where}: cell.v_max must exceed cell.v_min')
+    t = v.thermal
+    if not t.heat_on_below_c < t.heat_off_above_c <= t.cool_off_below_c < t.cool_on_above_c:
+        raise ConfigError(
+            f'{where}: thermal thresholds must satisfy heat_on_below_c < heat_off_above_c'
+            ' <= cool_off_below_c < cool_on_above_c'
+        )
+    m = v.motor
+    if m.regen_fade_end_mps > m.regen_fade_start_mps:
+        raise ConfigError(f'{where}: motor.regen_fade_end_mps must not exceed motor.regen_fade_start_mps')
+    if c.chemistry not in ('nmc', 'lfp'):
+        raise ConfigError(f"{where}: cell.chemistry must be 'nmc' or 'lfp', got '{c.chemistry}'")
+
+
+def vehicle_from_dict(data: Any, where: str = 'vehicle') -> VehicleParams:
+    """Build :class:`VehicleParams` from a parsed YAML mapping, validating every key."""
+    if not isinstance(data, dict):
+        raise ConfigError(f'{where}: expected a mapping at the top level')
+    _check_keys(data, list(_SECTIONS), where)
+    for name in _SECTIONS:
+        if name not in data:
+            raise ConfigError(f"{where}: missing key '{name}'")
+    motor = data['motor']
+    if not isinstance(motor, dict) or motor.get('kind') not in MOTOR_KINDS:
+        kinds = ', '.join(MOTOR_KINDS)
+        raise ConfigError(f"{where}: motor.kind must be one of {kinds}")
+    sections: dict[str, Any] = {}
+    for name, f in _SECTIONS.items():
+        if name in ('name', 'description'):
+            sections[name] = _coerce(data[name], str, f'{where}.{name}')
+        elif name == 'motor':
+            sections[name] = _build(MOTOR_KINDS[motor['kind']], motor, f'{where}.motor')
+        else:
+            sections[name] = _build(typing.get_type_hints(VehicleParams)[name], data[name], f'{where}.{name}')
+    params = VehicleParams(**sections)
+    _validate(params, where)
+    return params
+
+
+def vehicle_path(name_or_path: str | Path) -> Path:
+    """Resolve a built-in vehicle name (``vw_egolf``) or a YAML file path."""
+    text = str(name_or_path)
+    if text.endswith(('.yaml', '.yml')) or '/' in text:
+        path = Path(text)
+    else:
+        path = config_path('vehicles', f'{text}.yaml')
+        if not path.is_file():
+            known = sorted(p.stem for p in config_path('vehicles').glob('*.yaml'))
+            close = difflib.get_close_matches(text, known, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ''
+            raise ConfigError(f"unknown vehicle '{text}' (built-in: {', '.join(known)}){hint}")
+    if not path.is_file():
+        raise ConfigError(f'vehicle file {path} does not exist')
+    return path
+
+
+def load_vehicle(name_or_path: str | Path) -> VehicleParams:
+    """Load and validate a vehicle by built-in name or YAML path."""
+    path = vehicle_path(name_or_path)
+    try:
+        with open(path, encoding='utf-8') as f:
+            data = yaml.safe_load(f)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        line = f' line {mark.line + 1}' if mark else ''
+        raise ConfigError(f'{path}{line}: not valid YAML ({getattr(exc, "problem", exc)})') from None
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot read ({exc.strerror})') from None
+    return vehicle_from_dict(data, str(path))

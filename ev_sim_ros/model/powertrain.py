@@ -1,0 +1,96 @@
+"""Powertrain: pedals -> motor torque -> single-speed gear -> wheel force, with regenerative
+braking blended with the friction brakes, and the electrical power demand at the DC bus.
+
+Accelerator: torque command = pedal x the motor's available torque at the present speed, bounded
+so that the DC power stays within the pack's discharge limit. Brake pedal (overrides the
+accelerator): total brake force = pedal x the maximum brake force; the motor takes as much as it
+can as regeneration (limited by its generating envelope, by the pack's charge limit and faded out
+at low speed), the friction brakes take the rest. Gear losses follow the power flow direction.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ev_sim_ros.model.motor import build_motor
+from ev_sim_ros.model.params import VehicleParams
+from ev_sim_ros.model.signals import PackLimits, PowertrainOutput
+
+TWO_PI = 2.0 * math.pi
+
+
+class Powertrain:
+    """Motor, gear and brake blending; ``step`` uses the previous step's pedals, speed and pack."""
+
+    def __init__(self, vehicle: VehicleParams, dt_s: float = 0.1) -> None:
+        self.vehicle = vehicle
+        self.motor = build_motor(vehicle.motor)
+        self.dt_s = dt_s
+        self.angle_rad = 0.0
+        g = vehicle.drivetrain
+        self.gear_ratio = g.gear_ratio
+        self.gear_eff = g.gear_efficiency
+        self.wheel_radius_m = vehicle.body.wheel_radius_m
+        self.max_brake_force_n = vehicle.body.max_brake_force_n
+
+    def motor_speed_radps(self, speed_mps: float) -> float:
+        """Rotor speed for a vehicle speed (no wheel slip)."""
+        return speed_mps / self.wheel_radius_m * self.gear_ratio
+
+    def max_traction_force_n(self, speed_mps: float) -> float:
+        """Largest forward force at the contact patch at this speed (for the driver's feed-forward)."""
+        omega = self.motor_speed_radps(speed_mps)
+        return self.motor.max_drive_torque_nm(omega) * self.gear_ratio * self.gear_eff / self.wheel_radius_m
+
+    def _regen_fade(self, speed_mps: float) -> float:
+        m = self.vehicle.motor
+        if speed_mps >= m.regen_fade_start_mps:
+            return 1.0
+        if speed_mps <= m.regen_fade_end_mps:
+            return 0.0
+        return (speed_mps - m.regen_fade_end_mps) / (m.regen_fade_start_mps - m.regen_fade_end_mps)
+
+    def initial(self) -> PowertrainOutput:
+        """At rest, no torque (step 0)."""
+        return PowertrainOutput(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def step(self, accelerator_pedal: float, brake_pedal: float, speed_mps: float, pack_voltage_v: float,
+             limits: PackLimits) -> PowertrainOutput:
+        """One step from the previous step's pedals, vehicle speed, pack voltage and BMS limits."""
+        omega = self.motor_speed_radps(speed_mps)
+        r_w, ratio, eff = self.wheel_radius_m, self.gear_ratio, self.gear_eff
+        brake_force = 0.0
+        if brake_pedal > 0.0:
+            demand = brake_pedal * self.max_brake_force_n
+            regen_nm = min(self.motor.max_regen_torque_nm(omega),
+                           self.motor.regen_torque_bound_nm(omega, limits.charge_power_limit_w))
+            regen_nm *= self._regen_fade(speed_mps)
+            regen_force = min(demand, regen_nm * ratio / (eff * r_w))
+            torque_cmd = -regen_force * eff * r_w / ratio
+            brake_force = demand - regen_force
+        elif accelerator_pedal > 0.0:
+            avail = min(self.motor.max_drive_torque_nm(omega),
+                        self.motor.drive_torque_bound_nm(omega, limits.discharge_power_limit_w))
+            torque_cmd = accelerator_pedal * avail
+        else:
+            torque_cmd = 0.0
+        res = self.motor.apply(torque_cmd, omega, pack_voltage_v, self.dt_s)
+        torque = res.torque_nm
+        motor_mech_w = torque * omega
+        if torque >= 0.0:
+            traction = torque * ratio * eff / r_w
+            gear_loss = motor_mech_w * (1.0 - eff)
+        else:
+            traction = torque * ratio / (eff * r_w)
+            gear_loss = -motor_mech_w * (1.0 / eff - 1.0)
+        self.angle_rad = (self.angle_rad + omega * self.dt_s) % TWO_PI
+        return PowertrainOutput(
+            motor_speed_radps=omega,
+            motor_angle_rad=self.angle_rad,
+            motor_torque_nm=torque,
+            traction_force_n=traction,
+            brake_force_n=brake_force,
+            dc_power_w=res.dc_power_w,
+            motor_inverter_loss_w=res.loss_w,
+            gear_loss_w=gear_loss,
+        )

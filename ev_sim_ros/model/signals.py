@@ -1,0 +1,95 @@
+"""The signals each subsystem publishes once per step: what the ROS topics carry.
+
+Sign conventions: ``current_a`` follows sensor_msgs/BatteryState (negative while discharging);
+``dc_power_w`` is power drawn from the pack (positive while driving, negative while
+regenerating); forces are along base_link x (forward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DriverOutput:
+    """Driver pedal positions (0..1) and the cycle's target speed at this step."""
+
+    accelerator_pedal: float
+    brake_pedal: float
+    target_speed_mps: float
+    cycle_end: bool = False
+
+
+@dataclass(frozen=True)
+class PowertrainOutput:
+    """Motor state, wheel forces and the electrical demand at the DC bus."""
+
+    motor_speed_radps: float
+    motor_angle_rad: float
+    motor_torque_nm: float
+    traction_force_n: float
+    brake_force_n: float
+    dc_power_w: float
+    motor_inverter_loss_w: float
+    gear_loss_w: float
+
+
+@dataclass(frozen=True)
+class VehicleOutput:
+    """Longitudinal state of the vehicle body."""
+
+    speed_mps: float
+    distance_m: float
+    accel_mps2: float
+    wheel_work_j: float = 0.0
+
+
+@dataclass(frozen=True)
+class PackLimits:
+    """BMS limits for the next step (all magnitudes, >= 0)."""
+
+    charge_current_limit_a: float
+    discharge_current_limit_a: float
+    charge_power_limit_w: float
+    discharge_power_limit_w: float
+
+
+@dataclass(frozen=True)
+class PackFaults:
+    """BMS fault flags."""
+
+    over_voltage: bool = False
+    under_voltage: bool = False
+    over_temperature: bool = False
+    over_current: bool = False
+    low_soc: bool = False
+
+
+@dataclass(frozen=True)
+class PackOutput:
+    """Pack aggregates, per-cell arrays (shape n_series x n_parallel) and BMS state."""
+
+    voltage_v: float
+    current_a: float
+    soc: float
+    charge_ah: float
+    capacity_ah: float
+    design_capacity_ah: float
+    soh: float
+    temp_mean_c: float
+    temp_min_c: float
+    temp_max_c: float
+    cell_voltage_v: np.ndarray
+    cell_temp_c: np.ndarray
+    cell_soc: np.ndarray
+    cell_current_a: np.ndarray
+    limits: PackLimits
+    faults: PackFaults
+    thermal_mode: str
+    thermal_power_w: float
+    coolant_temp_c: float
+    aux_power_w: float
+    delivered_power_w: float
+    ambient_c: float

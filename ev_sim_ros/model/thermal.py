@@ -1,0 +1,80 @@
+"""Pack thermal model: per-cell heat capacity, a coolant loop, ambient exchange and seed 1's
+state machine that keeps the pack between 30 and 40 degC.
+
+Each cell exchanges heat with the coolant plate and, through the enclosure, with ambient air. The
+coolant node takes the heater's or chiller's heat. The controller (seed 1 Fig. 2) is a state
+machine over the cell temperatures with hysteresis: HEATING below ``heat_on_below_c`` until the
+coldest cell passes ``heat_off_above_c``, COOLING above ``cool_on_above_c`` until the hottest cell
+falls to ``cool_off_below_c``, OFF in between. Its electrical draw loads the pack.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ev_sim_ros.model.params import CellParams, ThermalParams
+
+OFF, HEATING, COOLING = 'off', 'heating', 'cooling'
+
+
+class ThermalSystem:
+    """Cell temperatures (array), coolant temperature and the heat/cool state machine."""
+
+    def __init__(self, p: ThermalParams, cell: CellParams, shape: tuple[int, int], cells_per_entry: int,
+                 temp0_c: float) -> None:
+        self.p = p
+        self.cell_heat_capacity_j_per_k = cell.mass_kg * cell.specific_heat_j_per_kgk
+        self.cells_per_entry = cells_per_entry
+        self.temp_c = np.full(shape, float(temp0_c))
+        self.coolant_temp_c = float(temp0_c)
+        self.mode = OFF
+        self._update_mode()
+
+    def electrical_power_w(self) -> float:
+        """Electrical draw for the coming step, fixed at its start by the mode and the coolant cut-outs."""
+        p = self.p
+        if self.mode == HEATING:
+            heater = p.heater_power_w if self.coolant_temp_c < p.coolant_max_temp_c else 0.0
+            return heater + p.pump_power_w
+        if self.mode == COOLING:
+            chiller = p.cooler_power_w / p.cooler_cop if self.coolant_temp_c > p.coolant_min_temp_c else 0.0
+            return chiller + p.pump_power_w
+        return 0.0
+
+    def _coolant_heat_w(self) -> float:
+        p = self.p
+        if self.mode == HEATING and self.coolant_temp_c < p.coolant_max_temp_c:
+            return p.heater_power_w
+        if self.mode == COOLING and self.coolant_temp_c > p.coolant_min_temp_c:
+            return -p.cooler_power_w
+        return 0.0
+
+    def step(self, cell_heat_w: np.ndarray, ambient_c: float, dt_s: float) -> None:
+        """Advance temperatures one step (explicit Euler; time constants are minutes) and the mode."""
+        p = self.p
+        to_coolant = p.cell_coolant_conductance_w_per_k * (self.temp_c - self.coolant_temp_c)
+        to_ambient = p.cell_ambient_conductance_w_per_k * (self.temp_c - ambient_c)
+        coolant_in = self._coolant_heat_w() + self.cells_per_entry * float(to_coolant.sum())
+        self.temp_c = self.temp_c + (dt_s / self.cell_heat_capacity_j_per_k) * (cell_heat_w - to_coolant - to_ambient)
+        self.coolant_temp_c += dt_s * coolant_in / p.coolant_heat_capacity_j_per_k
+        self._update_mode()
+
+    def _update_mode(self) -> None:
+        p = self.p
+        t_min = float(self.temp_c.min())
+        t_max = float(self.temp_c.max())
+        if self.mode == OFF:
+            if t_min < p.heat_on_below_c:
+                self.mode = HEATING
+            elif t_max > p.cool_on_above_c:
+                self.mode = COOLING
+        elif self.mode == HEATING:
+            if t_max > p.cool_on_above_c:
+                self.mode = COOLING
+            elif t_min >= p.heat_off_above_c:
+                self.mode = OFF
+        elif self.mode == COOLING:
+            if t_min < p.heat_on_below_c:
+                self.mode = HEATING
+            elif t_max <= p.cool_off_below_c:
+                self.mode = OFF
