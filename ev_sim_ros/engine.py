@@ -147,7 +147,7 @@ class Engine:
             self.driver.step(self.k, veh.speed_mps),
             self.powertrain.step(drv.accelerator_pedal, drv.brake_pedal, veh.speed_mps,
                                  message_voltage(pack.voltage_v), pack.limits),
-            self.vehicle.step(pt.traction_force_n, pt.brake_force_n),
+            self.vehicle.step(pt.traction_force_n, pt.brake_force_n, self.k),
             self.pack.step(pt.dc_power_w, self.scenario.ambient_c),
         )
         self.outputs = new

@@ -163,6 +163,8 @@ def flatten(msg: Any, prefix: str) -> Iterator[tuple[str, Any]]:
         key = f'{prefix}.{name}'
         if _numeric(value):
             yield key, float(value)
+        elif type(value).__name__ == 'Time':
+            yield key, value.sec + value.nanosec * 1e-9
         elif isinstance(value, (list, tuple, np.ndarray, bytes)) and all(_numeric(v) for v in value):
             yield key, np.asarray(list(value), dtype=float)
         elif hasattr(value, '__slots__'):

@@ -58,9 +58,9 @@ class VehicleDynamics:
         """At rest at the start of the route (step 0)."""
         return VehicleOutput(self.speed_mps, 0.0, 0.0, 0.0)
 
-    def step(self, traction_force_n: float, brake_force_n: float) -> VehicleOutput:
-        """Advance one step under forces held constant over it."""
-        self.k += 1
+    def step(self, traction_force_n: float, brake_force_n: float, k: int | None = None) -> VehicleOutput:
+        """Advance to step ``k`` (default: the next one) under forces held constant over the step."""
+        self.k = self.k + 1 if k is None else int(k)
         dt = self.dt_s
         theta = self.grade_rad(self.k)
         m_eff = self.effective_mass_kg
