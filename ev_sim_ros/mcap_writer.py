@@ -180,8 +180,8 @@ def qos_from_rclpy(profile: Any) -> dict[str, Any]:
 
 # --- a yaml-cpp compatible emitter (YAML::Dump block style), enough for rosbag2's metadata -----
 
-_PLAIN = re.compile(r'^[A-Za-z0-9_/.][A-Za-z0-9_/.\-: ]*$')
-_YAML_SPECIAL = frozenset({'~', 'null', 'true', 'false', 'yes', 'no', 'on', 'off', 'y', 'n'})
+_INDICATORS = frozenset(',[]{}#&*!|>\'"%@`')
+_NULLS = frozenset({'~', 'null', 'Null', 'NULL'})
 
 
 def _scalar(value: Any) -> str:
@@ -192,17 +192,12 @@ def _scalar(value: Any) -> str:
     if isinstance(value, int):
         return str(value)
     text = str(value)
-    plain = (_PLAIN.match(text) and text.lower() not in _YAML_SPECIAL and not text.endswith(' ')
-             and ': ' not in text and not text.endswith(':') and not _looks_numeric(text))
-    return text if plain else json.dumps(text)
-
-
-def _looks_numeric(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+    # yaml-cpp's plain-scalar test: double-quote only what would not read back as this string.
+    quoted = (not text or text in _NULLS or text[0] in _INDICATORS or text[0].isspace()
+              or (text[0] in '-?:' and (len(text) == 1 or text[1].isspace()))
+              or text[-1].isspace() or text.endswith(':') or ': ' in text or ' #' in text
+              or any(not c.isprintable() for c in text))
+    return json.dumps(text) if quoted else text
 
 
 def _emit(value: Any, indent: int) -> list[str]:
@@ -223,7 +218,11 @@ def _emit(value: Any, indent: int) -> list[str]:
             return [pad + '[]']
         lines = []
         for item in value:
-            body = _emit(item, indent + 2) if isinstance(item, (Mapping, list)) and item else [
+            if isinstance(item, list) and item:  # yaml-cpp puts a nested sequence under a bare '-'
+                lines.append(pad + '-')
+                lines.extend(_emit(item, indent + 2))
+                continue
+            body = _emit(item, indent + 2) if isinstance(item, Mapping) and item else [
                 ' ' * (indent + 2) + _inline(item)]
             lines.append(pad + '- ' + body[0][indent + 2:])
             lines.extend(body[1:])
@@ -324,12 +323,15 @@ class Rosbag2McapWriter:
             raise UserError(f'writing MCAP file {self.path} failed: {exc.strerror or exc}') from None
 
     def add_topic(self, name: str, type_string: str, offered_qos: list[dict[str, Any]] | None = None,
-                  topic_type_hash: str | None = None) -> int:
-        """Register a topic (schema once per type, one channel per topic); returns its channel id."""
+                  topic_type_hash: str | None = None, definition: str | None = None) -> int:
+        """Register a topic (schema once per type, one channel per topic); returns its channel id.
+
+        The schema text is built from the installed ``.msg`` files unless ``definition`` is given.
+        """
         if name in self._topics:
             return self._topics[name].channel_id
         if type_string not in self._schemas:
-            text = message_definition(type_string).encode()
+            text = (message_definition(type_string) if definition is None else definition).encode()
             self._schemas[type_string] = self._guard(
                 lambda: self._writer.register_schema(type_string, 'ros2msg', text))
         qos = list(offered_qos if offered_qos is not None else [qos_profile()])
@@ -445,3 +447,31 @@ class Rosbag2McapWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def recover(src: str | os.PathLike, dst: str | os.PathLike) -> WriterStats:
+    """Rewrite a file cut short (recorder killed) as a complete one: summary, indexes, metadata.
+
+    Every message of the complete chunks is kept with its times; schemas, channel metadata and
+    metadata records are copied, the ``rosbag2`` record is rebuilt. Tools that need a footer
+    (rosbags, ``ros2 bag play``) then read it.
+    """
+    import yaml
+
+    from ev_sim_ros.logs import read_mcap
+
+    contents = read_mcap(src)
+    scenario = contents.metadata.get('ev_sim_ros/scenario')
+    with Rosbag2McapWriter(dst, custom_data=scenario) as out:
+        for name, record in contents.metadata.items():
+            if name != 'rosbag2':
+                out.add_metadata(name, record)
+        for msg in contents.messages:
+            if not out.has_topic(msg.topic):
+                meta = msg.channel_metadata
+                qos = yaml.safe_load(meta.get('offered_qos_profiles') or '[]') or []
+                schema = contents.schemas.get(msg.type)
+                out.add_topic(msg.topic, msg.type, qos, meta.get('topic_type_hash', ''),
+                              schema.data.decode() if schema is not None else None)
+            out.write(msg.topic, msg.data, msg.log_time_ns, msg.publish_time_ns)
+    return out.stats

@@ -59,7 +59,8 @@ class BatteryPack:
             res = np.exp(pk.resistance_spread * rng.standard_normal(shape))
             soc_off = pk.soc_spread * rng.standard_normal((shape[0], 1))
             soc_off -= soc_off.mean()
-            span = max(float(-soc_off.min()) / max(soc0, 1e-12), float(soc_off.max()) / max(1.0 - soc0, 1e-12))
+            span = max(float(-soc_off.min()) / max(soc0, 1e-12),
+                       float(soc_off.max()) / max(1.0 - soc0, 1e-12))
             if span > 1.0:
                 soc_off /= span  # keep every group within 0..1 and the mean exactly soc0
         self.design_capacity_ah = vehicle.design_capacity_ah

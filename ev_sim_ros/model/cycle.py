@@ -96,7 +96,8 @@ def read_cycle_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise CycleError(f'{path}: not a text CSV file') from None
     rows = [(i + 1, r) for i, r in enumerate(rows) if r and not r[0].lstrip().startswith('#')]
     if not rows:
-        raise CycleError(f'{path}: empty cycle file (expected a header time_s,speed_kmh|speed_mps[,grade_pct])')
+        raise CycleError(f'{path}: empty cycle file (expected a header time_s,speed_kmh|speed_mps'
+                         '[,grade_pct])')
     header_line, header = rows[0]
     cols = [c.strip() for c in header]
     speed_cols = [c for c in cols if c in SPEED_COLUMNS]

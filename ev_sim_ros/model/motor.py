@@ -1,5 +1,4 @@
-"""Traction motors in torque-control mode: the e-Golf's PMSM with its loss model, and seed 2's DC
-motor fed by a chopper.
+"""Traction motors in torque-control mode: the e-Golf's PMSM and seed 2's chopper-fed DC motor.
 
 Both expose the same interface to the powertrain: the torque envelope at a rotor speed, the
 torque bound that keeps the DC power within the pack's limits, and ``apply`` which turns a
@@ -37,8 +36,11 @@ def _quadratic_root(a: float, b: float, c: float) -> float | None:
 
 
 class PmsmMotor:
-    """PMSM + inverter: peak torque below base speed, peak power above, loss = copper + iron +
-    inverter + standby (loss model coefficients from the vehicle file)."""
+    """PMSM + inverter: peak torque below base speed, peak power above.
+
+    Loss = copper (k T^2) + iron (k w) + inverter (fraction of |T w|) + standby, with the
+    coefficients from the vehicle file.
+    """
 
     def __init__(self, p: PmsmParams) -> None:
         self.p = p

@@ -315,7 +315,7 @@ def vehicle_from_dict(data: Any, where: str = 'vehicle') -> VehicleParams:
         kinds = ', '.join(MOTOR_KINDS)
         raise ConfigError(f"{where}: motor.kind must be one of {kinds}")
     sections: dict[str, Any] = {}
-    for name, f in _SECTIONS.items():
+    for name in _SECTIONS:
         if name in ('name', 'description'):
             sections[name] = _coerce(data[name], str, f'{where}.{name}')
         elif name == 'motor':

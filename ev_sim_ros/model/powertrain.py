@@ -1,5 +1,6 @@
-"""Powertrain: pedals -> motor torque -> single-speed gear -> wheel force, with regenerative
-braking blended with the friction brakes, and the electrical power demand at the DC bus.
+"""Powertrain: pedals -> motor torque -> single-speed gear -> wheel force, and the DC-bus demand.
+
+Regenerative braking is blended with the friction brakes.
 
 Accelerator: torque command = pedal x the motor's available torque at the present speed, bounded
 so that the DC power stays within the pack's discharge limit. Brake pedal (overrides the

@@ -1,5 +1,4 @@
-"""Pack thermal model: per-cell heat capacity, a coolant loop, ambient exchange and seed 1's
-state machine that keeps the pack between 30 and 40 degC.
+"""Pack thermal model: per-cell heat, a coolant loop, ambient exchange and seed 1's 30-40 degC controller.
 
 Each cell exchanges heat with the coolant plate and, through the enclosure, with ambient air. The
 coolant node takes the heater's or chiller's heat. The controller (seed 1 Fig. 2) is a state
@@ -55,7 +54,8 @@ class ThermalSystem:
         to_coolant = p.cell_coolant_conductance_w_per_k * (self.temp_c - self.coolant_temp_c)
         to_ambient = p.cell_ambient_conductance_w_per_k * (self.temp_c - ambient_c)
         coolant_in = self._coolant_heat_w() + self.cells_per_entry * float(to_coolant.sum())
-        self.temp_c = self.temp_c + (dt_s / self.cell_heat_capacity_j_per_k) * (cell_heat_w - to_coolant - to_ambient)
+        gain = dt_s / self.cell_heat_capacity_j_per_k
+        self.temp_c = self.temp_c + gain * (cell_heat_w - to_coolant - to_ambient)
         self.coolant_temp_c += dt_s * coolant_in / p.coolant_heat_capacity_j_per_k
         self._update_mode()
 

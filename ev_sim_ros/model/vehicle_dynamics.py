@@ -51,8 +51,9 @@ class VehicleDynamics:
     def road_load_n(self, speed_mps: float, grade_rad: float = 0.0) -> float:
         """Resistance at a speed > 0: aero with head-wind, rolling, grade."""
         u = speed_mps + self.wind_mps
-        return (self.aero_n_per_mps2 * u * abs(u) + self.crr * self.mass_kg * GRAVITY_MPS2 * math.cos(grade_rad)
-                + self.mass_kg * GRAVITY_MPS2 * math.sin(grade_rad))
+        weight = self.mass_kg * GRAVITY_MPS2
+        grade_n = weight * (self.crr * math.cos(grade_rad) + math.sin(grade_rad))
+        return self.aero_n_per_mps2 * u * abs(u) + grade_n
 
     def initial(self) -> VehicleOutput:
         """At rest at the start of the route (step 0)."""
