@@ -77,7 +77,7 @@ topics:
   vehicle/odom:
     type: nav_msgs/msg/Odometry
     publisher: vehicle_dynamics
-    subscribers: [driver, powertrain]
+    subscribers: [driver, powertrain, bms_gateway]
     fields:
       child_frame_id: {meaning: base_link}
       pose.pose.position.x: {unit: m, meaning: distance travelled along the route}
