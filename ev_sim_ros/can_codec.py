@@ -152,7 +152,9 @@ class CanCodec:
         """All frames of the DBC, in DBC order."""
         return list(self.specs.values())
 
-    def _clamp(self, sig, value) -> tuple[float, bool]:
+    def _clamp(self, sig, value) -> tuple[Any, bool]:
+        if isinstance(value, str):  # a value-table name: cantools checks it
+            return value, False
         lo = sig.minimum if sig.minimum is not None else -math.inf
         hi = sig.maximum if sig.maximum is not None else math.inf
         if value is None or (isinstance(value, float) and math.isnan(value)):
@@ -238,10 +240,18 @@ class CanCodec:
         return Decoded(spec.name, spec.frame_id, signals, int(signals[spec.counter.name]), crc_ok,
                        bool(signals[spec.clamp.name]), cells)
 
-    def resolution(self, signal: str) -> float:
-        """Scale (one raw step) of a signal, for comparisons within the DBC resolution."""
+    def choices(self, signal: str) -> dict[str, int]:
+        """Value table of a signal: name -> raw value (empty when it has none)."""
+        sig = self._signal(signal)
+        return {str(name): int(raw) for raw, name in (sig.choices or {}).items()}
+
+    def _signal(self, signal: str):
         for spec in self.specs.values():
             for sig in spec.message.signals:
                 if sig.name == signal:
-                    return float(sig.scale)
-        raise KeyError(signal)
+                    return sig
+        raise KeyError(f'signal {signal!r} is not in {self.path.name}')
+
+    def resolution(self, signal: str) -> float:
+        """Scale (one raw step) of a signal, for comparisons within the DBC resolution."""
+        return float(self._signal(signal).scale)

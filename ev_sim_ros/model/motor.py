@@ -46,8 +46,8 @@ class PmsmMotor:
         self.p = p
         self.max_speed_radps = p.max_speed_rpm * RPM
 
-    def max_drive_torque_nm(self, omega: float) -> float:
-        """Motoring torque envelope at rotor speed ``omega``."""
+    def max_drive_torque_nm(self, omega: float, bus_voltage_v: float | None = None) -> float:
+        """Motoring torque envelope at rotor speed ``omega`` (the inverter's voltage is ample)."""
         if omega >= self.max_speed_radps:
             return 0.0
         p = self.p
@@ -117,11 +117,15 @@ class DcChopperMotor:
         k0 = self.p.emf_constant_vs_per_rad
         return k0 if omega <= self.base_speed_radps else k0 * self.base_speed_radps / omega
 
-    def max_drive_torque_nm(self, omega: float) -> float:
-        """Motoring torque envelope at rotor speed ``omega`` (armature current limit)."""
+    def max_drive_torque_nm(self, omega: float, bus_voltage_v: float | None = None) -> float:
+        """Motoring torque envelope: armature current limit, and the voltage headroom when known."""
         if omega >= self.max_speed_radps:
             return 0.0
-        return self.emf_constant(omega) * self.p.max_armature_current_a
+        k = self.emf_constant(omega)
+        current = self.p.max_armature_current_a
+        if bus_voltage_v is not None:
+            current = min(current, max(0.0, (bus_voltage_v - k * omega) / self.p.armature_resistance_ohm))
+        return k * current
 
     def max_regen_torque_nm(self, omega: float) -> float:
         """Generating torque envelope (magnitude)."""

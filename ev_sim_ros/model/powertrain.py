@@ -70,7 +70,7 @@ class Powertrain:
             torque_cmd = -regen_force * eff * r_w / ratio
             brake_force = demand - regen_force
         elif accelerator_pedal > 0.0:
-            avail = min(self.motor.max_drive_torque_nm(omega),
+            avail = min(self.motor.max_drive_torque_nm(omega, pack_voltage_v),
                         self.motor.drive_torque_bound_nm(omega, limits.discharge_power_limit_w))
             torque_cmd = accelerator_pedal * avail
         else:

@@ -1,0 +1,98 @@
+# IIUM LiFePO4 electric vehicle of seed 2 (Rahman, Hasan, Zaki, "Modelling and Validation of
+# Electric Vehicle Drive Line Architecture using Bond Graph", Test Eng. & Mgmt 82, 2020):
+# 86 Ah 3.4 V LiFePO4 cells in 2S3P modules, 37 modules in series (74s3p, ~250 V), a DC motor fed
+# by a chopper (eqs. 4-8), 250 V rated motor voltage, 250 A maximum motor current.
+# Seed 2 gives no body data: those values are estimates for a converted compact sedan.
+# [S25] SimSES-lite Sony US26650FTC1 LFP model (OCV table, R(T), cp); seed 2 = the paper above.
+
+name: iium_lfp
+description: IIUM LiFePO4 EV of seed 2, 74s3p 86 Ah LFP, chopper-fed DC motor
+
+body:
+  mass_kg: 1540                 # estimate: compact-sedan glider ~800 kg + 222 large-format LFP cells at ~3.0 kg (666 kg) + 75 kg driver
+  drag_coefficient: 0.32        # estimate: compact sedan of the conversion class
+  frontal_area_m2: 2.05         # estimate: 0.85 x 1.68 m width x 1.44 m height
+  rolling_resistance: 0.010     # estimate: standard passenger tyres (0.009-0.012)
+  wheel_radius_m: 0.287         # estimate: dynamic radius of a 185/60 R14 tyre (0.295 m unloaded)
+  wheel_inertia_kgm2: 2.8       # estimate: four 14-inch wheel+tyre sets, ~0.7 kg m^2 each
+  max_brake_force_n: 12000      # estimate: ~0.8 g on 1,540 kg
+  air_density_kgpm3: 1.204      # dry air at 20 degC and 1013 hPa
+
+environment:
+  wind_speed_mps: 4.0           # seed 1's head-wind, applied to every vehicle by default
+
+driver:
+  kp_per_s: 2.0                 # estimate: same driver as the e-Golf (gains act on acceleration, not on the vehicle)
+  ki_per_s2: 0.5                # estimate: as above
+  standstill_brake_pedal: 0.3   # estimate: holds the car at rest
+  feedforward: true
+
+motor:
+  kind: dc_chopper              # seed 2: DC motor, chopper current = duty x armature current (eq. 8)
+  armature_resistance_ohm: 0.05 # estimate: 12.5 V (5 %) drop at the rated 250 A, typical of 60 kW DC traction motors
+  armature_inductance_h: 0.0015 # estimate: L/R = 30 ms armature time constant
+  emf_constant_vs_per_rad: 0.756  # estimate: (250 V - 12.5 V) / 314 rad/s: rated 250 V [seed 2] reached at 3,000 rpm
+  base_speed_rpm: 2600          # estimate: field weakening from 2,600 rpm (206 V back-EMF) leaves the rated 250 A of headroom below the ~240 V loaded pack; 206 V x 250 A = 51 kW, near seed 2's recommended 60 kW
+  max_speed_rpm: 7500           # estimate: 2.5:1 field-weakening range of separately excited DC traction motors
+  max_armature_current_a: 250   # seed 2: maximum motor current 250 A
+  regen_max_armature_current_a: 150  # estimate: 0.6 x the motoring current for brush commutation in generating mode
+  regen_fade_start_mps: 3.0     # estimate: as the e-Golf
+  regen_fade_end_mps: 0.5       # estimate: as the e-Golf
+  friction_loss_w_per_radps: 0.5  # estimate: 0.5 N m of brush and bearing friction
+  rotor_inertia_kgm2: 0.05      # estimate: 60 kW wound-rotor DC machine
+
+drivetrain:
+  gear_ratio: 6.3               # estimate: 7,000 rpm at the 120 km/h seed 2's third drive reaches, with a 0.287 m wheel
+  gear_efficiency: 0.95         # estimate: gearbox + differential of a converted car (seed 2, Fig. 1)
+
+cell:
+  chemistry: lfp                # seed 2: LiFePO4
+  capacity_ah: 86               # seed 2
+  # OCV at 25 degC: Sony US26650FTC1 LFP table [S25] with the top point set to seed 2's 3.45 V at
+  # 100 % SOC (the Sony value there is 3.53 V); the plateau is kept as measured.
+  ocv_soc: [0.00, 0.02, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30, 0.35, 0.40, 0.45, 0.50, 0.55,
+            0.60, 0.65, 0.70, 0.75, 0.80, 0.85, 0.90, 0.95, 0.98, 0.99, 0.995, 1.00]
+  ocv_v: [2.286, 2.895, 3.065, 3.197, 3.212, 3.234, 3.255, 3.270, 3.283, 3.292, 3.297, 3.299, 3.301,
+          3.303, 3.306, 3.311, 3.319, 3.334, 3.340, 3.342, 3.345, 3.349, 3.362, 3.396, 3.450]
+  entropic_coefficient_v_per_k: -0.00005  # estimate: LFP/graphite dU/dT is small, about -0.1..+0.05 mV/K
+  r0_ohm: 0.0010                # estimate: between Winston 60 Ah (1.11 mOhm -> 0.78 mOhm at 86 Ah) and Sony 3 Ah C-scaled (1.6 mOhm) [vehicles.md 5]
+  r1_ohm: 0.0005                # estimate: polarisation ~50 % of R0
+  tau1_s: 40.0                  # estimate: LFP polarisation relaxes over tens of seconds
+  arrhenius_temperature_k: 2500 # estimate: fitted to the Sony R_dch(T) table [S25]: ~x1.6 from 25 to 10 degC, ~x0.8 at 40 degC
+  reference_temp_c: 25.0
+  v_min: 2.5                    # estimate: usual LFP discharge cut-off
+  v_max: 3.65                   # estimate: usual LFP charge limit
+  max_discharge_current_a: 258  # estimate: 3 C continuous for large-format LFP
+  max_charge_current_a: 86      # estimate: 1 C
+  mass_kg: 3.0                  # estimate: large-format 86-90 Ah prismatic LFP [vehicles.md 5]
+  specific_heat_j_per_kgk: 1001 # [S25] SimSES Sony LFP parameter
+
+pack:
+  series: 74                    # seed 2: 37 modules of 2S3P in series
+  parallel: 3                   # seed 2: 2S3P modules
+  capacity_spread: 0.01         # estimate: as the e-Golf
+  resistance_spread: 0.05       # estimate: as the e-Golf
+  soc_spread: 0.005             # estimate: as the e-Golf
+  max_temp_c: 55.0              # estimate: LFP over-temperature fault threshold
+  low_soc: 0.10                 # estimate: low-SOC warning at 10 %
+
+thermal:
+  heat_on_below_c: 30.0         # seed 1's 30-40 degC band (seed 2 keeps the pack below 40 degC)
+  heat_off_above_c: 32.0        # estimate: 2 K hysteresis
+  cool_off_below_c: 38.0        # estimate: 2 K hysteresis
+  cool_on_above_c: 40.0         # seed 2: pack kept below 40 degC
+  heater_power_w: 4000          # estimate: HV coolant heater
+  cooler_power_w: 4000          # estimate: chiller heat removal
+  cooler_cop: 2.5               # estimate
+  pump_power_w: 60              # estimate
+  coolant_heat_capacity_j_per_k: 20000  # estimate: ~5 l water/glycol plus plates
+  coolant_max_temp_c: 60.0      # estimate
+  coolant_min_temp_c: 10.0      # estimate
+  cell_coolant_conductance_w_per_k: 1.0   # estimate: larger cell face than the 37 Ah NMC cell
+  cell_ambient_conductance_w_per_k: 0.2   # estimate
+
+aging:
+  resistance_growth_per_soh_loss: 2.0  # estimate: LFP resistance grows somewhat less per capacity lost than NMC
+
+auxiliaries:
+  current_a: 5.5                # seed 1's auxiliary offset (seed 2 gives none)
