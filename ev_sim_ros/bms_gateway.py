@@ -37,6 +37,7 @@ LIMIT_SIGNALS = {'charge_current_limit_a': 'ChargeCurrentLimit',
 TEMP_KEYS = {'temp_min_c': 'TempMin', 'temp_max_c': 'TempMax', 'temp_mean_c': 'TempMean'}
 QUEUE_FULL = (errno.ENOBUFS, errno.EAGAIN)
 NAN = math.nan
+EPS_S = 1e-6  # deadlines within a microsecond count as due (float sums of clock steps)
 
 
 @dataclass
@@ -88,6 +89,8 @@ class Gateway:
         self._lock = threading.Lock()
         self._seen: dict[str, float] = {}
         self._due: dict[str, float] = {}
+        self._slot: dict[str, int] = {}
+        self._t0 = 0.0
         self._sample: dict[str, Any] = {'AmbientTemp': NAN, 'VehicleSpeed': NAN}
         self._sample |= {sig: NAN for sig in LIMIT_SIGNALS.values()}
 
@@ -167,21 +170,24 @@ class Gateway:
         ``clock_s`` (default ``now_s``) is the input clock for the stale flag.
         """
         if not self._due or now_s < min(self._due.values()) - 2 * max(m.cycle_s for m in self.codec.messages):
-            self._due = {m.name: now_s for m in self.codec.messages}  # first call, or the clock went back
+            # first call, or the clock went back: a new grid t0 + k * cycle (k integer, no float drift)
+            self._t0, self._slot = now_s, {m.name: 0 for m in self.codec.messages}
+            self._due = {m.name: now_s for m in self.codec.messages}
         sample = self.snapshot(now_s if clock_s is None else clock_s)
         if self._bus is None:
             self._try_open()
         for spec in self.codec.messages:
             due = self._due[spec.name]
-            if due > now_s:
+            if due > now_s + EPS_S:
                 continue
-            missed = math.floor((now_s - due) / spec.cycle_s)
+            missed = math.floor((now_s - due + EPS_S) / spec.cycle_s)
             sends = min(missed + 1, 128) if catch_up else 1
             if not catch_up:
                 self.stats.skipped += missed
             for _ in range(sends if sample is not None else 0):
                 self._send(spec.name, sample)
-            self._due[spec.name] = due + spec.cycle_s * (missed + 1)
+            self._slot[spec.name] += missed + 1
+            self._due[spec.name] = self._t0 + self._slot[spec.name] * spec.cycle_s
         return min(self._due.values())
 
     def _send(self, name: str, sample: dict[str, Any]) -> None:
