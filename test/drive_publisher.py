@@ -5,7 +5,7 @@ ambient/temperature and the other contract topics; every value is a known functi
 (:func:`value`), so a test can check what the recorder wrote. Waits until ``--subscribers``
 subscriptions are matched on every topic before the first step.
 
-Usage: python drive_publisher.py STEPS [--rate HZ] [--subscribers N] [--hold-s S]
+Usage: python drive_publisher.py STEPS [--rate HZ] [--subscribers N] [--hold-s S] [--progress]
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--subscribers', type=int, default=1)
     parser.add_argument('--hold-s', type=float, default=2.0)
     parser.add_argument('--start-step', type=int, default=0)
+    parser.add_argument('--progress', action='store_true', help='print each step once published')
     args = parser.parse_args(argv)
 
     import rclpy
@@ -93,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         status.values = [KeyValue(key='step', value=str(k))]
         for key, msg in msgs.items():
             pubs[key].publish(msg)
+        if args.progress:
+            print(k, flush=True)
         if args.rate > 0:
             time.sleep(max(0.0, t0 + (k - args.start_step + 1) / args.rate - time.monotonic()))
     end = time.monotonic() + args.hold_s

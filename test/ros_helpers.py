@@ -1,0 +1,56 @@
+"""Process plumbing for the recorder and replay tests: private DDS domains, starting and stopping nodes."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+# This work's ROS_DOMAIN_ID range is 130..159; each test takes the next one.
+_DOMAINS = itertools.cycle(range(130 + os.getpid() % 30, 160))
+
+
+def ros_env(domain: int | None = None) -> dict[str, str]:
+    """Environment for a ROS process that stays on loopback in its own domain."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain if domain is not None else next(_DOMAINS))
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def start_recorder(env: dict[str, str], **params: object) -> subprocess.Popen:
+    """Start ``ros2 run ev_sim_ros recorder``'s module with ``-p name:=value`` parameters."""
+    args = [sys.executable, '-m', 'ev_sim_ros.nodes.recorder_node', '--ros-args']
+    for name, value in params.items():
+        args += ['-p', f'{name}:={value}']
+    return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def run_drive(env: dict[str, str], steps: int, *extra: str, timeout: float = 300.0) -> None:
+    """Run test/drive_publisher.py to completion."""
+    subprocess.run([sys.executable, str(HERE / 'drive_publisher.py'), str(steps), *extra], env=env,
+                   check=True, timeout=timeout, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 60.0) -> tuple[int, str]:
+    """Send ``sig`` to a process started here (by its pid) and return (exit code, output)."""
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=timeout)
+    return proc.returncode, out
+
+
+def wait_for_file(folder: Path, timeout: float = 60.0) -> Path:
+    """The single .mcap file in ``folder`` once it exists."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        files = sorted(folder.glob('*.mcap'))
+        if files:
+            return files[0]
+        time.sleep(0.1)
+    raise TimeoutError(f'no MCAP file appeared in {folder}')

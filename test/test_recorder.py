@@ -1,0 +1,203 @@
+"""The recorder node over real DDS: what it writes, and that nothing is lost on stop, kill or bad disk."""
+
+from __future__ import annotations
+
+import resource
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from drive_publisher import value
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from ros_helpers import HERE, ros_env, run_drive, start_recorder, stop, wait_for_file
+
+from ev_sim_ros import logs
+from ev_sim_ros.contracts import topic_contract
+from ev_sim_ros.mcap_writer import type_hash
+from ev_sim_ros.sampling import load_plans, sample_instants
+
+pytestmark = pytest.mark.ros
+
+STEP_NS = 100_000_000
+SCENARIO = dict(vehicle='vw_egolf', cycle='udds', soh=0.95, ambient_c=17.5, soc0=0.8, seed=1)
+SOURCE = {'speed_mps': 'speed', 'pack_current_a': 'current', 'pack_voltage_v': 'voltage',
+          'soc': 'percentage', 'pack_temperature_c': 'temperature', 'ambient_temperature_c': 'ambient'}
+
+
+def _decode_all(path):
+    with open(path, 'rb') as f:
+        mcap_msgs = [(c.topic, m.log_time, d) for _s, c, m, d in
+                     make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    with Reader(path) as bag:
+        for conn in bag.connections:
+            store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        rosbags_msgs = [(c.topic, t, store.deserialize_cdr(raw, c.msgtype)) for c, t, raw in bag.messages()]
+    return mcap_msgs, rosbags_msgs
+
+
+def test_records_a_drive_that_both_readers_decode(tmp_path):
+    env = ros_env()
+    steps = 1200  # 0 .. 119.9 s, at max rate
+    rec = start_recorder(env, output_dir=tmp_path, plan='paper+full', **SCENARIO)
+    try:
+        run_drive(env, steps)
+    finally:
+        code, out = stop(rec, signal.SIGINT)
+    assert code == 0, out
+    path = wait_for_file(tmp_path, timeout=1)
+    assert path.name.startswith('vw_egolf_udds_')
+
+    mcap_msgs, rosbags_msgs = _decode_all(path)
+    n_topics = len(topic_contract().topics)
+    paper = {s.name: s for s in load_plans()['paper'].signals}
+    expected_paper = {n: sample_instants(0, (steps - 1) * STEP_NS, s.period_ns) for n, s in paper.items()}
+    total = n_topics * steps + sum(len(v) for v in expected_paper.values())
+    assert len(mcap_msgs) == len(rosbags_msgs) == total
+    assert [(t, lt) for t, lt, _ in mcap_msgs] == [(t, lt) for t, lt, _ in rosbags_msgs]
+
+    log = logs.load(path)
+    assert not log.truncated
+    assert log.scenario['vehicle'] == 'vw_egolf' and log.scenario['seed'] == '1'
+    assert float(log.scenario['soh']) == 0.95 and log.scenario['software_version'].startswith('ev_sim_ros')
+    for name, instants in expected_paper.items():
+        assert list(log.time_ns(name)) == instants, name
+        ks = [t // STEP_NS for t in instants]
+        assert list(log[name].value) == pytest.approx([value(SOURCE[name], k) for k in ks], rel=1e-12), name
+    assert list(log['battery/state.current'].value) == [value('current', k) for k in range(steps)]
+    assert log['battery/state.cell_voltage'].value.shape == (steps, 12)
+    assert list(log.time_ns('vehicle/odom.twist.twist.linear.x')) == [k * STEP_NS for k in range(steps)]
+
+    with open(path, 'rb') as f:
+        channels = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    bat = channels['/ev/battery/state']
+    assert bat.metadata['topic_type_hash'] == type_hash('sensor_msgs/msg/BatteryState')
+    assert 'reliability: reliable' in bat.metadata['offered_qos_profiles']
+
+
+def test_type_hash_matches_what_the_ros_graph_reports(monkeypatch):
+    import rclpy
+    from rclpy.context import Context
+    from sensor_msgs.msg import BatteryState
+
+    env = ros_env()
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    context = Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    try:
+        node = rclpy.create_node('hash_probe', context=context)
+        node.create_publisher(BatteryState, '/ev/battery/state', 10)
+        infos = node.get_publishers_info_by_topic('/ev/battery/state')
+        assert str(infos[0].topic_type_hash) == type_hash('sensor_msgs/msg/BatteryState')
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_sigterm_finishes_the_file(tmp_path):
+    env = ros_env()
+    rec = start_recorder(env, output_dir=tmp_path, plan='full')
+    drive = subprocess.Popen([sys.executable, str(HERE / 'drive_publisher.py'), '100000', '--rate', '50'],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        path = wait_for_file(tmp_path)
+        deadline = time.monotonic() + 120
+        while path.stat().st_size < 200_000 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        code, out = stop(rec, signal.SIGTERM)
+    finally:
+        drive.kill()
+        drive.wait()
+    assert code == 0, out
+    log = logs.load(path)
+    assert not log.truncated
+    stamps = log.time_ns('battery/state.current')
+    assert len(stamps) > 100 and list(stamps) == [k * STEP_NS for k in range(len(stamps))]
+    mcap_msgs, rosbags_msgs = _decode_all(path)
+    assert len(mcap_msgs) == len(rosbags_msgs) > 100 * len(topic_contract().topics)
+
+
+def test_sigkill_loses_at_most_about_one_second(tmp_path):
+    from ev_sim_ros.mcap_writer import recover
+
+    env = ros_env()
+    rec = start_recorder(env, output_dir=tmp_path, plan='paper+full')
+    rate = 20.0  # steps per wall second: 2x real time
+    drive = subprocess.Popen([sys.executable, str(HERE / 'drive_publisher.py'), '100000', '--rate', str(rate),
+                              '--progress'], env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                             text=True)
+    try:
+        for line in drive.stdout:
+            if int(line) >= 150:  # 15 s into the drive
+                rec.kill()  # SIGKILL, by pid
+                killed_at_step = int(line)
+                break
+        rec.wait(timeout=30)
+    finally:
+        drive.kill()
+        drive.wait()
+        rec.stdout.close()
+    path = wait_for_file(tmp_path, timeout=1)
+    log = logs.load(path)
+    assert log.truncated
+    stamps = log.time_ns('battery/state.current')
+    assert list(stamps) == [k * STEP_NS for k in range(len(stamps))]  # no gap before the cut
+    lost_s = killed_at_step * 0.1 - stamps[-1] / 1e9
+    print(f'kill -9 at sim {killed_at_step * 0.1:.1f} s: file ends at {stamps[-1] / 1e9:.1f} s, '
+          f'{lost_s:.1f} s lost')
+    # One open chunk (<= 1 s of sim time) plus what was still in flight (lag, tolerated up to 0.5 s wall).
+    assert lost_s <= 1.0 + 0.5 * rate * 0.1
+    currents = log['pack_current_a'].value
+    assert list(currents) == [value('current', k) for k in range(len(currents))]
+
+    (tmp_path / 'recovered').mkdir()
+    fixed = tmp_path / 'recovered' / path.name
+    recover(path, fixed)
+    mcap_msgs, rosbags_msgs = _decode_all(fixed)
+    assert len(mcap_msgs) == len(rosbags_msgs) == len(logs.read_mcap(path).messages)
+
+
+def test_bad_output_folder_is_one_clear_error(tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a folder')
+    rec = start_recorder(ros_env(), output_dir=blocker / 'logs')
+    out, _ = rec.communicate(timeout=120)
+    assert rec.returncode == 2
+    errors = [line for line in out.splitlines() if 'recorder: error' in line]
+    assert errors == [f'recorder: error: cannot use output_dir {blocker / "logs"}: Not a directory']
+    assert 'Traceback' not in out
+
+
+def test_disk_full_gives_one_error_and_keeps_what_was_written(tmp_path):
+    env = ros_env()
+    limit = 300_000
+
+    def limit_file_size():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    args = [sys.executable, '-m', 'ev_sim_ros.nodes.recorder_node', '--ros-args',
+            '-p', f'output_dir:={tmp_path}', '-p', 'plan:=full']
+    rec = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           preexec_fn=limit_file_size)
+    drive = subprocess.Popen([sys.executable, str(HERE / 'drive_publisher.py'), '100000', '--rate', '200'],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        out, _ = rec.communicate(timeout=300)
+    finally:
+        drive.kill()
+        drive.wait()
+    assert rec.returncode == 1, out
+    errors = [line for line in out.splitlines() if 'recorder: error' in line]
+    assert len(errors) == 1 and 'File too large' in errors[0], out
+    assert 'Traceback' not in out
+    path = wait_for_file(tmp_path, timeout=1)
+    log = logs.load(path)
+    assert log.truncated and path.stat().st_size <= limit
+    stamps = log.time_ns('battery/state.current')
+    assert len(stamps) > 50 and list(stamps) == [k * STEP_NS for k in range(len(stamps))]
