@@ -156,11 +156,11 @@ class Engine:
     def run(self, progress: bool = False) -> Result:
         """Run the whole cycle; ``progress`` shows a progress bar on long runs."""
         n = self.scenario.cycle.n_steps
-        sig = {name: np.empty(n) for name in SIGNALS}
-        cells: dict[str, np.ndarray] = {}
+        table = np.empty((n, len(SIGNALS)))
+        cells = None
         if self.record_cells:
-            shape = (n, self.pack.n_series, self.pack.n_parallel)
-            cells = {name: np.empty(shape, dtype=np.float32) for name in CELL_SIGNALS}
+            shape = (n, len(CELL_SIGNALS), self.pack.n_series, self.pack.n_parallel)
+            cells = np.empty(shape, dtype=np.float32)
         bar = None
         if progress:
             from tqdm import tqdm
@@ -170,18 +170,24 @@ class Engine:
         time_s = self.scenario.cycle.time_s
         for k in range(n):
             out = self.outputs if k == 0 else self.step()
-            self._record(sig, cells, k, time_s[k], out)
+            table[k] = self._row(time_s[k], out)
+            if cells is not None:
+                pack = out[3]
+                cells[k] = (pack.cell_voltage_v, pack.cell_temp_c, pack.cell_soc, pack.cell_current_a)
             if bar is not None and k % 1000 == 0:
                 bar.update(min(1000, n - k))
         if bar is not None:
             bar.close()
-        return Result(self.scenario, sig, cells)
+        signals = {name: table[:, i].copy() for i, name in enumerate(SIGNALS)}
+        cell_dict = {name: cells[:, i] for i, name in enumerate(CELL_SIGNALS)} if cells is not None else {}
+        return Result(self.scenario, signals, cell_dict)
 
     @staticmethod
-    def _record(sig: dict, cells: dict, k: int, t: float, out: tuple) -> None:
+    def _row(t: float, out: tuple) -> tuple:
+        """One row of the signal table, in SIGNALS order."""
         drv, pt, veh, pack = out
         lim = pack.limits
-        row = (
+        return (
             t, drv.target_speed_mps, veh.speed_mps, veh.distance_m, veh.accel_mps2, drv.accelerator_pedal,
             drv.brake_pedal, pt.motor_speed_radps, pt.motor_torque_nm, pt.traction_force_n, pt.brake_force_n,
             pt.dc_power_w, pt.motor_inverter_loss_w, pt.gear_loss_w, veh.wheel_work_j, pack.voltage_v,
@@ -191,13 +197,6 @@ class Engine:
             lim.discharge_current_limit_a, lim.charge_power_limit_w, lim.discharge_power_limit_w,
             pack.ambient_c,
         )
-        for name, value in zip(SIGNALS, row, strict=True):
-            sig[name][k] = value
-        if cells:
-            cells['cell_voltage_v'][k] = pack.cell_voltage_v
-            cells['cell_temp_c'][k] = pack.cell_temp_c
-            cells['cell_soc'][k] = pack.cell_soc
-            cells['cell_current_a'][k] = pack.cell_current_a
 
 
 def simulate(vehicle: str = 'vw_egolf', cycle: str = 'udds', **kwargs: Any) -> Result:

@@ -65,13 +65,19 @@ class BatteryPack:
                 soc_off /= span  # keep every group within 0..1 and the mean exactly soc0
         self.design_capacity_ah = vehicle.design_capacity_ah
         self.capacity_ah = aging.actual_capacity_ah(self.design_capacity_ah, self.soh)
-        self.cell_capacity_as = 3600.0 * aging.actual_capacity_ah(c.capacity_ah, self.soh) * cap
+        cell_capacity_as = 3600.0 * aging.actual_capacity_ah(c.capacity_ah, self.soh) * cap
+        self._soc_gain = dt_s / cell_capacity_as
+        # pack SOC = mean over the groups of their charge-weighted SOC
+        self._soc_weight = cell_capacity_as / (cell_capacity_as.sum(axis=1, keepdims=True) * shape[0])
         rfac = aging.resistance_factor(self.soh, vehicle.aging.resistance_growth_per_soh_loss)
+        self.rc_decay = self.cell.rc_decay(dt_s)
         self.r0_ref = c.r0_ohm * rfac * res
-        self.r1_ref = c.r1_ohm * rfac * res
+        self._r1_gain_ref = c.r1_ohm * rfac * res * (1.0 - self.rc_decay)
         self.soc = np.broadcast_to(soc0 + soc_off, shape).copy()
         self.v_rc = np.zeros(shape)
-        self.rc_decay = self.cell.rc_decay(dt_s)
+        self._ones_p = np.ones(shape[1])
+        self._full_shape = (pk.series, pk.parallel)
+        self._heat_coeff = c.entropic_coefficient_v_per_k
         self.thermal = ThermalSystem(vehicle.thermal, c, shape, self.m_series * self.m_parallel,
                                      ambient_c if temp0_c is None else temp0_c)
         self.ambient_c = float(ambient_c)
@@ -83,28 +89,32 @@ class BatteryPack:
     def _refresh(self) -> None:
         """Recompute per-cell EMF/resistance and the group and pack Thevenin equivalents."""
         temp = self.thermal.temp_c
-        self._ocv = self.cell.ocv_v(self.soc, temp)
+        self._soc_min = float(self.soc.min())
+        self._soc_max = float(self.soc.max())
+        self._ocv = self.cell.ocv_v(self.soc, temp, extrapolate=self._soc_min < 0.0)
         tf = self.cell.temperature_factor(temp)
-        self._r0 = self.r0_ref * tf
-        self._r1 = self.r1_ref * tf
+        self._r1_gain = self._r1_gain_ref * tf
         self._emf = self._ocv + self.v_rc
-        g = 1.0 / self._r0
+        g = 1.0 / (self.r0_ref * tf)
         self._g = g
-        gsum = g.sum(axis=1) * self.m_parallel
+        gsum = g @ self._ones_p
+        group_e = ((self._emf * g) @ self._ones_p) / gsum
+        if self.m_parallel != 1:
+            gsum = gsum * self.m_parallel
+        self._group_g = gsum
         self._group_r = 1.0 / gsum
-        self._group_e = (self._emf * g).sum(axis=1) * self.m_parallel * self._group_r
+        self._group_e = group_e
         self._pack_e = self.m_series * float(self._group_e.sum())
         self._pack_r = self.m_series * float(self._group_r.sum())
 
     def _compute_limits(self) -> PackLimits:
         c = self.vehicle.cell
         n_p = self.n_parallel
-        ge, gr = self._group_e, self._group_r
-        soc_min, soc_max = float(self.soc.min()), float(self.soc.max())
-        dis = min(n_p * c.max_discharge_current_a, float(((ge - c.v_min) / gr).min()))
-        dis *= min(1.0, max(0.0, soc_min / SOC_TAPER))
-        chg = min(n_p * c.max_charge_current_a, float(((c.v_max - ge) / gr).min()))
-        chg *= min(1.0, max(0.0, (1.0 - soc_max) / SOC_TAPER))
+        ge, gg = self._group_e, self._group_g
+        dis = min(n_p * c.max_discharge_current_a, float(((ge - c.v_min) * gg).min()))
+        dis *= min(1.0, max(0.0, self._soc_min / SOC_TAPER))
+        chg = min(n_p * c.max_charge_current_a, float(((c.v_max - ge) * gg).min()))
+        chg *= min(1.0, max(0.0, (1.0 - self._soc_max) / SOC_TAPER))
         dis, chg = max(dis, 0.0), max(chg, 0.0)
         e, r = self._pack_e, self._pack_r
         return PackLimits(
@@ -145,18 +155,18 @@ class BatteryPack:
 
     def step(self, dc_power_w: float, ambient_c: float) -> PackOutput:
         """Draw ``dc_power_w`` (W, positive = discharge) plus auxiliaries and thermal for one step."""
-        dt = self.dt_s
         self.ambient_c = float(ambient_c)
         thermal_mode = self.thermal.mode
         thermal_w = self.thermal.electrical_power_w()
         current, clamped = self._solve_current(dc_power_w + thermal_w)
         group_v = self._group_e + self._group_r * current
-        cell_i = (group_v[:, None] - self._emf) * self._g
-        heat = cell_i * (group_v[:, None] - self._ocv)  # irreversible: R0 I^2 + V_rc I
-        heat += cell_i * (self.thermal.temp_c + KELVIN) * self.vehicle.cell.entropic_coefficient_v_per_k
-        self.soc += cell_i * (dt / self.cell_capacity_as)
-        self.v_rc = self.v_rc * self.rc_decay + self._r1 * cell_i * (1.0 - self.rc_decay)
-        self.thermal.step(heat, self.ambient_c, dt)
+        gv = group_v[:, None]
+        cell_i = (gv - self._emf) * self._g
+        # irreversible heat (V - OCV) I = R0 I^2 + V_rc I, plus reversible I T dU/dT
+        heat = cell_i * (gv - self._ocv + self._heat_coeff * (self.thermal.temp_c + KELVIN))
+        self.soc = self.soc + cell_i * self._soc_gain
+        self.v_rc = self.v_rc * self.rc_decay + self._r1_gain * cell_i
+        self.thermal.step(heat, self.ambient_c, self.dt_s)
         self._refresh()
         self._limits = self._compute_limits()
         self._last = self._output(cell_i, group_v, current, thermal_mode, thermal_w, clamped)
@@ -164,41 +174,25 @@ class BatteryPack:
 
     def _output(self, cell_i: np.ndarray, group_v: np.ndarray, current: float, thermal_mode: str,
                 thermal_w: float, clamped: bool) -> PackOutput:
-        c, pk = self.vehicle.cell, self.vehicle.pack
-        temp = self.thermal.temp_c
+        c, pk, th = self.vehicle.cell, self.vehicle.pack, self.thermal
         voltage = self.m_series * float(group_v.sum())
-        group_soc = (self.soc * self.cell_capacity_as).sum(axis=1) / self.cell_capacity_as.sum(axis=1)
-        soc = float(group_soc.mean())
-        full = (self.n_series, self.n_parallel)
-        t_min, t_max = float(temp.min()), float(temp.max())
-        faults = PackFaults(
-            over_voltage=bool(group_v.max() > c.v_max + VOLTAGE_FAULT_MARGIN_V),
-            under_voltage=bool(group_v.min() < c.v_min - VOLTAGE_FAULT_MARGIN_V),
-            over_temperature=t_max > pk.max_temp_c,
-            over_current=clamped,
-            low_soc=soc < pk.low_soc,
-        )
-        return PackOutput(
-            voltage_v=voltage,
-            current_a=current,
-            soc=soc,
-            charge_ah=soc * self.capacity_ah,
-            capacity_ah=self.capacity_ah,
-            design_capacity_ah=self.design_capacity_ah,
-            soh=self.soh,
-            temp_mean_c=float(temp.mean()),
-            temp_min_c=t_min,
-            temp_max_c=t_max,
-            cell_voltage_v=np.broadcast_to(group_v[:, None], full).copy(),
-            cell_temp_c=np.broadcast_to(temp, full).copy(),
-            cell_soc=np.broadcast_to(self.soc, full).copy(),
-            cell_current_a=np.broadcast_to(cell_i, full).copy(),
-            limits=self._limits,
-            faults=faults,
-            thermal_mode=thermal_mode,
-            thermal_power_w=thermal_w,
-            coolant_temp_c=self.thermal.coolant_temp_c,
-            aux_power_w=voltage * self.aux_current_a,
-            delivered_power_w=-voltage * current,
-            ambient_c=self.ambient_c,
+        soc = float((self.soc * self._soc_weight).sum())
+        t_min, t_max = th.temp_min_c, th.temp_max_c
+        v_max, v_min = float(group_v.max()), float(group_v.min())
+        full = self._full_shape
+        if self.lumped:
+            cell_v = np.broadcast_to(group_v[:, None], full)
+            cell_t, cell_soc = np.broadcast_to(th.temp_c, full), np.broadcast_to(self.soc, full)
+            cell_i = np.broadcast_to(cell_i, full)
+        else:
+            cell_v = np.repeat(group_v, full[1]).reshape(full)
+            cell_t, cell_soc = th.temp_c, self.soc  # fresh arrays every step, never changed in place
+        margin = VOLTAGE_FAULT_MARGIN_V
+        faults = PackFaults(v_max > c.v_max + margin, v_min < c.v_min - margin, t_max > pk.max_temp_c,
+                            clamped, soc < pk.low_soc)
+        return PackOutput(  # positional, in PackOutput's field order (built every step)
+            voltage, current, soc, soc * self.capacity_ah, self.capacity_ah, self.design_capacity_ah,
+            self.soh, th.temp_mean_c, t_min, t_max, cell_v, cell_t, cell_soc, cell_i, self._limits, faults,
+            thermal_mode, thermal_w, th.coolant_temp_c, voltage * self.aux_current_a, -voltage * current,
+            self.ambient_c,
         )

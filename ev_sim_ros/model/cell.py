@@ -24,19 +24,21 @@ class CellModel:
         self._soc = np.asarray(p.ocv_soc, dtype=float)
         self._ocv = np.asarray(p.ocv_v, dtype=float)
         self._slope0 = (self._ocv[1] - self._ocv[0]) / (self._soc[1] - self._soc[0])
-        self._inv_tref = 1.0 / (p.reference_temp_c + KELVIN)
+        self._arrhenius_ref = p.arrhenius_temperature_k / (p.reference_temp_c + KELVIN)
 
-    def ocv_v(self, soc: np.ndarray, temp_c: np.ndarray) -> np.ndarray:
-        """Open-circuit voltage; the table is extended linearly below SOC 0 so the cut-off binds."""
+    def ocv_v(self, soc: np.ndarray, temp_c: np.ndarray, extrapolate: bool = True) -> np.ndarray:
+        """Open-circuit voltage; below SOC 0 the table is extended linearly so the cut-off binds.
+
+        ``extrapolate=False`` skips that check when the caller knows no SOC is negative.
+        """
         v = np.interp(soc, self._soc, self._ocv)
-        low = soc < 0.0
-        if low.any():
-            v = np.where(low, self._ocv[0] + self._slope0 * soc, v)
+        if extrapolate:
+            v = np.where(soc < 0.0, self._ocv[0] + self._slope0 * soc, v)
         return v + self.p.entropic_coefficient_v_per_k * (temp_c - self.p.reference_temp_c)
 
     def temperature_factor(self, temp_c: np.ndarray) -> np.ndarray:
         """Arrhenius factor of R0 and R1 relative to the reference temperature."""
-        return np.exp(self.p.arrhenius_temperature_k * (1.0 / (temp_c + KELVIN) - self._inv_tref))
+        return np.exp((self.p.arrhenius_temperature_k / (temp_c + KELVIN)) - self._arrhenius_ref)
 
     def rc_decay(self, dt_s: float) -> float:
         """exp(-dt / tau1): exact update factor of the RC pair over one step."""

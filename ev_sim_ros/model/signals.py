@@ -3,6 +3,8 @@
 Sign conventions: ``current_a`` follows sensor_msgs/BatteryState (negative while discharging);
 ``dc_power_w`` is power drawn from the pack (positive while driving, negative while
 regenerating); forces are along base_link x (forward).
+These are values: nothing changes them after construction (slots, not frozen, because a frozen
+dataclass costs several times more to build and they are built every step).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class DriverOutput:
     """Driver pedal positions (0..1) and the cycle's target speed at this step."""
 
@@ -22,7 +24,7 @@ class DriverOutput:
     cycle_end: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PowertrainOutput:
     """Motor state, wheel forces and the electrical demand at the DC bus."""
 
@@ -36,7 +38,7 @@ class PowertrainOutput:
     gear_loss_w: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class VehicleOutput:
     """Longitudinal state of the vehicle body."""
 
@@ -46,7 +48,7 @@ class VehicleOutput:
     wheel_work_j: float = 0.0
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PackLimits:
     """BMS limits for the next step (all magnitudes, >= 0)."""
 
@@ -56,7 +58,7 @@ class PackLimits:
     discharge_power_limit_w: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PackFaults:
     """BMS fault flags."""
 
@@ -67,7 +69,7 @@ class PackFaults:
     low_soc: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PackOutput:
     """Pack aggregates, per-cell arrays (shape n_series x n_parallel) and BMS state."""
 

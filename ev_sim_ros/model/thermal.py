@@ -24,10 +24,19 @@ class ThermalSystem:
         self.p = p
         self.cell_heat_capacity_j_per_k = cell.mass_kg * cell.specific_heat_j_per_kgk
         self.cells_per_entry = cells_per_entry
+        self.n_entries = shape[0] * shape[1]
         self.temp_c = np.full(shape, float(temp0_c))
         self.coolant_temp_c = float(temp0_c)
         self.mode = OFF
+        self._summarise()
         self._update_mode()
+
+    def _summarise(self) -> None:
+        t = self.temp_c
+        self.temp_min_c = float(t.min())
+        self.temp_max_c = float(t.max())
+        self._temp_sum = float(t.sum())
+        self.temp_mean_c = self._temp_sum / self.n_entries
 
     def electrical_power_w(self) -> float:
         """Electrical draw for the coming step, fixed at its start by the mode and the coolant cut-outs."""
@@ -49,20 +58,26 @@ class ThermalSystem:
         return 0.0
 
     def step(self, cell_heat_w: np.ndarray, ambient_c: float, dt_s: float) -> None:
-        """Advance temperatures one step (explicit Euler; time constants are minutes) and the mode."""
+        """Advance temperatures one step (explicit Euler; time constants are minutes) and the mode.
+
+        Per cell: C dT/dt = q - G_c (T - T_coolant) - G_a (T - T_ambient);
+        coolant: C_c dT_c/dt = Q_hvac + sum over cells of G_c (T - T_coolant).
+        """
         p = self.p
-        to_coolant = p.cell_coolant_conductance_w_per_k * (self.temp_c - self.coolant_temp_c)
-        to_ambient = p.cell_ambient_conductance_w_per_k * (self.temp_c - ambient_c)
-        coolant_in = self._coolant_heat_w() + self.cells_per_entry * float(to_coolant.sum())
+        g_c, g_a = p.cell_coolant_conductance_w_per_k, p.cell_ambient_conductance_w_per_k
+        t_cool = self.coolant_temp_c
+        to_coolant_w = g_c * (self._temp_sum - self.n_entries * t_cool) * self.cells_per_entry
         gain = dt_s / self.cell_heat_capacity_j_per_k
-        self.temp_c = self.temp_c + gain * (cell_heat_w - to_coolant - to_ambient)
-        self.coolant_temp_c += dt_s * coolant_in / p.coolant_heat_capacity_j_per_k
+        inflow_w = g_c * t_cool + g_a * ambient_c
+        self.temp_c = self.temp_c * (1.0 - gain * (g_c + g_a)) + gain * (cell_heat_w + inflow_w)
+        coolant_w = self._coolant_heat_w() + to_coolant_w
+        self.coolant_temp_c = t_cool + dt_s * coolant_w / p.coolant_heat_capacity_j_per_k
+        self._summarise()
         self._update_mode()
 
     def _update_mode(self) -> None:
         p = self.p
-        t_min = float(self.temp_c.min())
-        t_max = float(self.temp_c.max())
+        t_min, t_max = self.temp_min_c, self.temp_max_c
         if self.mode == OFF:
             if t_min < p.heat_on_below_c:
                 self.mode = HEATING
