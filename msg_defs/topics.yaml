@@ -69,7 +69,7 @@ topics:
   powertrain/power:
     type: sensor_msgs/msg/JointState
     publisher: powertrain
-    subscribers: [battery_pack]
+    subscribers: [battery_pack, sim_clock]   # sim_clock: the lockstep barrier (powertrain published step k)
     fields:
       name: [dc_power_w, motor_inverter_loss_w, gear_loss_w]
       effort: {unit: W, meaning: "DC-bus power drawn by the drive (negative while regenerating), and its losses"}
@@ -86,7 +86,7 @@ topics:
   vehicle/accel:
     type: geometry_msgs/msg/AccelStamped
     publisher: vehicle_dynamics
-    subscribers: []
+    subscribers: [sim_clock]                 # lockstep barrier: vehicle_dynamics published step k
     fields:
       accel.linear.x: {unit: m/s^2, meaning: longitudinal acceleration}
 
@@ -130,7 +130,7 @@ topics:
   ambient/temperature:
     type: sensor_msgs/msg/Temperature
     publisher: battery_pack
-    subscribers: [bms_gateway]
+    subscribers: [bms_gateway, sim_clock]    # sim_clock: lockstep barrier (battery_pack published step k)
     fields:
       temperature: {unit: degC, meaning: outside air temperature}
       variance: {meaning: 0 (known input)}
