@@ -14,6 +14,7 @@ import numpy as np
 from ev_sim_ros.model.params import CellParams, ThermalParams
 
 OFF, HEATING, COOLING = 'off', 'heating', 'cooling'
+COOLANT_BAND_K = 5.0  # estimate: modulation band of PTC heaters and chillers below their cut-out
 
 
 class ThermalSystem:
@@ -38,23 +39,29 @@ class ThermalSystem:
         self._temp_sum = float(t.sum())
         self.temp_mean_c = self._temp_sum / self.n_entries
 
-    def electrical_power_w(self) -> float:
-        """Electrical draw for the coming step, fixed at its start by the mode and the coolant cut-outs."""
+    def _hvac_heat_w(self) -> float:
+        """Heat into the coolant (W, negative when cooling).
+
+        The heater/chiller is modulated down over the last ``COOLANT_BAND_K`` before its coolant
+        cut-out, so it settles instead of chattering.
+        """
         p = self.p
         if self.mode == HEATING:
-            heater = p.heater_power_w if self.coolant_temp_c < p.coolant_max_temp_c else 0.0
-            return heater + p.pump_power_w
+            share = (p.coolant_max_temp_c - self.coolant_temp_c) / COOLANT_BAND_K
+            return p.heater_power_w * min(1.0, max(0.0, share))
         if self.mode == COOLING:
-            chiller = p.cooler_power_w / p.cooler_cop if self.coolant_temp_c > p.coolant_min_temp_c else 0.0
-            return chiller + p.pump_power_w
+            share = (self.coolant_temp_c - p.coolant_min_temp_c) / COOLANT_BAND_K
+            return -p.cooler_power_w * min(1.0, max(0.0, share))
         return 0.0
 
-    def _coolant_heat_w(self) -> float:
+    def electrical_power_w(self) -> float:
+        """Electrical draw for the coming step, fixed at its start by the mode and the coolant."""
         p = self.p
-        if self.mode == HEATING and self.coolant_temp_c < p.coolant_max_temp_c:
-            return p.heater_power_w
-        if self.mode == COOLING and self.coolant_temp_c > p.coolant_min_temp_c:
-            return -p.cooler_power_w
+        heat = self._hvac_heat_w()
+        if self.mode == HEATING:
+            return heat + p.pump_power_w  # resistive heater: electrical = heat
+        if self.mode == COOLING:
+            return -heat / p.cooler_cop + p.pump_power_w
         return 0.0
 
     def step(self, cell_heat_w: np.ndarray, ambient_c: float, dt_s: float) -> None:
@@ -70,7 +77,7 @@ class ThermalSystem:
         gain = dt_s / self.cell_heat_capacity_j_per_k
         inflow_w = g_c * t_cool + g_a * ambient_c
         self.temp_c = self.temp_c * (1.0 - gain * (g_c + g_a)) + gain * (cell_heat_w + inflow_w)
-        coolant_w = self._coolant_heat_w() + to_coolant_w
+        coolant_w = self._hvac_heat_w() + to_coolant_w
         self.coolant_temp_c = t_cool + dt_s * coolant_w / p.coolant_heat_capacity_j_per_k
         self._summarise()
         self._update_mode()

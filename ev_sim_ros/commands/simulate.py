@@ -1,0 +1,66 @@
+"""Run one drive with the in-process engine and write its signals, cells, figure and summary."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from ev_sim_ros.engine import Engine, Scenario
+from ev_sim_ros.errors import UserError
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    """The scenario options shared by ``simulate`` and ``bringup``."""
+    p.add_argument('--vehicle', default='vw_egolf', help='built-in vehicle (vw_egolf, iium_lfp) or a YAML path')
+    p.add_argument('--cycle', default='udds', help='udds, hwfet, us06, wltc3a, wltc3b, or a CSV path')
+    p.add_argument('--soh', type=float, default=1.0, help='state of health, fraction of nominal capacity')
+    p.add_argument('--ambient-c', type=float, default=20.0, help='ambient temperature [degC]')
+    p.add_argument('--soc0', type=float, default=0.8, help='initial state of charge, 0..1')
+    p.add_argument('--seed', type=int, default=1, help='seed of the cell-to-cell spread')
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``ev-sim simulate``."""
+    add_scenario_arguments(p)
+    p.add_argument('--aux-current-a', type=float, default=None,
+                   help="auxiliary current offset [A] (default: the vehicle's, 5.5 A as in seed 1)")
+    p.add_argument('--pack-temp0-c', type=float, default=None, help='initial pack temperature (default: ambient)')
+    p.add_argument('--wind-mps', type=float, default=None, help="head-wind [m/s] (default: the vehicle's, 4 m/s)")
+    p.add_argument('--lumped', action='store_true', help='one equivalent cell instead of every cell')
+    p.add_argument('--out', type=Path, default=None, help='output folder (default: out/<vehicle>_<cycle>)')
+    p.add_argument('--csv', action='store_true', help='also write signals.csv')
+    p.add_argument('--no-cells', action='store_true', help='do not record per-cell arrays')
+    p.add_argument('--no-figure', action='store_true', help='do not draw signals.png')
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """Build the scenario an argument namespace describes (bad values raise one-line errors)."""
+    return Scenario.from_names(
+        args.vehicle, args.cycle, soh=args.soh, ambient_c=args.ambient_c, soc0=args.soc0,
+        aux_current_a=getattr(args, 'aux_current_a', None), seed=args.seed,
+        pack_temp0_c=getattr(args, 'pack_temp0_c', None), wind_mps=getattr(args, 'wind_mps', None),
+        lumped=getattr(args, 'lumped', False),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate, write the outputs, print the summary."""
+    from ev_sim_ros import outputs
+
+    scenario = scenario_from_args(args)
+    out = args.out or Path('out') / f'{scenario.vehicle.name}_{scenario.cycle.name}'
+    if out.exists() and not out.is_dir():
+        raise UserError(f'--out {out} is a file: give a folder')
+    t0 = time.perf_counter()
+    result = Engine(scenario, record_cells=not args.no_cells).run(progress=scenario.cycle.n_steps > 20000)
+    wall = time.perf_counter() - t0
+    try:
+        paths = outputs.write_all(result, out, csv=args.csv, figure=not args.no_figure)
+    except OSError as exc:
+        raise UserError(f'cannot write to {out}: {exc.strerror}') from None
+    print(outputs.format_summary(outputs.summary(result)))
+    print(f'  simulated {scenario.cycle.duration_s:.0f} s in {wall:.2f} s '
+          f'({scenario.cycle.duration_s / wall:.0f}x real time)')
+    print('wrote ' + ', '.join(str(p) for p in paths))
+    return 0

@@ -1,0 +1,137 @@
+"""Write an engine result to disk: signals, per-cell arrays, a figure and a summary.
+
+Signals as Parquet (CSV on request), per-cell arrays in their own Parquet file, a PNG in the
+manner of seed 1's Fig. 3/4, and summary.json with the scenario.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ev_sim_ros.engine import CELL_SIGNALS, THERMAL_MODES, Result
+
+KWH_J = 3.6e6
+
+
+def summary(result: Result) -> dict[str, float | str]:
+    """Headline figures of a drive (energy from the pack terminals, SI units and kWh)."""
+    s = result.signals
+    dt = result.scenario.cycle.step_s
+    dist_km = float(s['distance_m'][-1]) / 1000.0
+    dc_kwh = float(np.sum(s['delivered_power_w'][1:]) * dt / KWH_J)
+    return {
+        'vehicle': result.scenario.vehicle.name,
+        'cycle': result.scenario.cycle.name,
+        'duration_s': float(s['time_s'][-1]),
+        'distance_km': dist_km,
+        'dc_energy_kwh': dc_kwh,
+        'consumption_kwh_per_100km': dc_kwh / dist_km * 100.0 if dist_km > 0 else float('nan'),
+        'drive_energy_kwh': float(np.sum(s['dc_power_w'][:-1]) * dt / KWH_J),
+        'thermal_energy_kwh': float(np.sum(s['thermal_power_w'][1:]) * dt / KWH_J),
+        'aux_energy_kwh': float(np.sum(s['aux_power_w'][1:]) * dt / KWH_J),
+        'soc_start': float(s['soc'][0]),
+        'soc_end': float(s['soc'][-1]),
+        'min_pack_voltage_v': float(s['pack_voltage_v'].min()),
+        'max_pack_current_a': float(np.abs(s['pack_current_a']).max()),
+        'max_cell_temp_c': float(s['temp_max_c'].max()),
+        'rms_speed_error_kmh': float(np.sqrt(np.mean((s['target_speed_mps'] - s['speed_mps']) ** 2)) * 3.6),
+    }
+
+
+def format_summary(sm: dict) -> str:
+    """Human-readable summary lines."""
+    return '\n'.join([
+        f"{sm['vehicle']} on {sm['cycle']}: {sm['duration_s']:.0f} s, {sm['distance_km']:.3f} km",
+        f"  DC energy from the pack  {sm['dc_energy_kwh']:.3f} kWh  ({sm['consumption_kwh_per_100km']:.2f} kWh/100 km)",
+        f"    of which thermal system {sm['thermal_energy_kwh']:.3f} kWh, auxiliaries {sm['aux_energy_kwh']:.3f} kWh",
+        f"  SOC {100 * sm['soc_start']:.2f} % -> {100 * sm['soc_end']:.2f} %",
+        f"  min pack voltage {sm['min_pack_voltage_v']:.1f} V, max |current| {sm['max_pack_current_a']:.0f} A",
+        f"  max cell temperature {sm['max_cell_temp_c']:.2f} degC",
+        f"  driver RMS speed error {sm['rms_speed_error_kmh']:.3f} km/h",
+    ])
+
+
+def write_signals(result: Result, out: Path, csv: bool = False) -> list[Path]:
+    """signals.parquet (and signals.csv): one row per 0.1 s step, SI column names."""
+    df = result.to_dataframe()
+    paths = [out / 'signals.parquet']
+    df.to_parquet(paths[0], index=False)
+    if csv:
+        paths.append(out / 'signals.csv')
+        df.to_csv(paths[1], index=False)
+    return paths
+
+
+def write_cells(result: Result, out: Path) -> Path | None:
+    """cells.parquet: per-cell arrays, one column per cell and signal ('cell_voltage_v.s012p1')."""
+    if not result.cells:
+        return None
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns = {'time_s': pa.array(result.signals['time_s'])}
+    for name in CELL_SIGNALS:
+        arr = result.cells[name]
+        n, ns, npar = arr.shape
+        flat = arr.reshape(n, ns * npar)
+        for j in range(ns * npar):
+            columns[f'{name}.s{j // npar:03d}p{j % npar}'] = pa.array(flat[:, j])
+    path = out / 'cells.parquet'
+    pq.write_table(pa.table(columns), path, compression='zstd')
+    return path
+
+
+def write_figure(result: Result, out: Path) -> Path:
+    """signals.png: speed, current, voltage, SOC and temperature against time (seed 1 Fig. 3/4)."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    s = result.signals
+    t = s['time_s']
+    fig, ax = plt.subplots(5, 1, figsize=(10, 11), sharex=True)
+    ax[0].plot(t, s['target_speed_mps'] * 3.6, lw=0.8, label='cycle')
+    ax[0].plot(t, s['speed_mps'] * 3.6, lw=0.8, label='vehicle')
+    ax[0].set_ylabel('speed [km/h]')
+    ax[0].legend(loc='upper right')
+    ax[1].plot(t, s['pack_current_a'], lw=0.6)
+    ax[1].set_ylabel('current [A]\n(+ charging)')
+    ax[2].plot(t, s['pack_voltage_v'], lw=0.6)
+    ax[2].set_ylabel('voltage [V]')
+    ax[3].plot(t, s['soc'] * 100.0, lw=0.8)
+    ax[3].set_ylabel('SOC [%]')
+    ax[4].plot(t, s['temp_mean_c'], lw=0.8, label='pack mean')
+    ax[4].fill_between(t, s['temp_min_c'], s['temp_max_c'], alpha=0.3, label='cell min-max')
+    ax[4].plot(t, s['ambient_c'], lw=0.8, ls='--', label='ambient')
+    ax[4].set_ylabel('temperature [degC]')
+    ax[4].set_xlabel('time [s]')
+    ax[4].legend(loc='upper right')
+    sc = result.scenario
+    fig.suptitle(f'{sc.vehicle.name} on {sc.cycle.name}: SOH {sc.soh:g}, ambient {sc.ambient_c:g} degC')
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out / 'signals.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_all(result: Result, out: Path, csv: bool = False, figure: bool = True) -> list[Path]:
+    """Write every output of ``ev-sim simulate`` into ``out`` (created if needed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = write_signals(result, out, csv)
+    cells = write_cells(result, out)
+    if cells is not None:
+        paths.append(cells)
+    if figure:
+        paths.append(write_figure(result, out))
+    meta = {'scenario': result.scenario.metadata(), 'summary': summary(result),
+            'thermal_modes': list(THERMAL_MODES)}
+    (out / 'summary.json').write_text(json.dumps(meta, indent=2) + '\n', encoding='utf-8')
+    paths.append(out / 'summary.json')
+    return paths
