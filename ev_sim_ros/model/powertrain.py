@@ -7,6 +7,11 @@ so that the DC power stays within the pack's discharge limit. Brake pedal (overr
 accelerator): total brake force = pedal x the maximum brake force; the motor takes as much as it
 can as regeneration (limited by its generating envelope, by the pack's charge limit and faded out
 at low speed), the friction brakes take the rest. Gear losses follow the power flow direction.
+
+Timing: the speed received at step k is the vehicle's of step k-1, while the force published at
+step k acts over the vehicle's step k+1. The motor's operating speed is therefore predicted at
+the middle of that interval from the last two speeds received (1.5 steps ahead), so that the
+electrical power matches the mechanical work the vehicle actually receives.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from ev_sim_ros.model.params import VehicleParams
 from ev_sim_ros.model.signals import PackLimits, PowertrainOutput
 
 TWO_PI = 2.0 * math.pi
+PREDICTION_STEPS = 1.5  # from the received speed (step k-1) to the middle of the step the force acts on
 
 
 class Powertrain:
@@ -28,6 +34,7 @@ class Powertrain:
         self.motor = build_motor(vehicle.motor)
         self.dt_s = dt_s
         self.angle_rad = 0.0
+        self._last_speed_mps: float | None = None
         g = vehicle.drivetrain
         self.gear_ratio = g.gear_ratio
         self.gear_eff = g.gear_efficiency
@@ -58,6 +65,10 @@ class Powertrain:
     def step(self, accelerator_pedal: float, brake_pedal: float, speed_mps: float, pack_voltage_v: float,
              limits: PackLimits) -> PowertrainOutput:
         """One step from the previous step's pedals, vehicle speed, pack voltage and BMS limits."""
+        last = self._last_speed_mps
+        self._last_speed_mps = speed_mps
+        if last is not None:
+            speed_mps = max(0.0, speed_mps + PREDICTION_STEPS * (speed_mps - last))
         omega = self.motor_speed_radps(speed_mps)
         r_w, ratio, eff = self.wheel_radius_m, self.gear_ratio, self.gear_eff
         brake_force = 0.0

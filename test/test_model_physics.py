@@ -1,0 +1,249 @@
+"""Physics checks of the model core against hand-derived or analytic results."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ev_sim_ros.engine import Engine, Scenario
+from ev_sim_ros.model.battery_pack import BatteryPack
+from ev_sim_ros.model.cycle import Cycle, load_cycle
+from ev_sim_ros.model.params import load_vehicle
+from ev_sim_ros.model.vehicle_dynamics import GRAVITY_MPS2, VehicleDynamics
+
+DT = 0.1
+
+
+@pytest.fixture(scope='module')
+def egolf():
+    return load_vehicle('vw_egolf')
+
+
+@pytest.fixture(scope='module')
+def udds_run(egolf):
+    return Engine(Scenario(egolf, load_cycle('udds'), soc0=0.9, ambient_c=20.0)).run()
+
+
+def synthetic_cycle(points: list[tuple[float, float]], name: str = 'synthetic') -> Cycle:
+    """Piecewise-linear speed trace (time_s, speed_kmh) on the 0.1 s grid."""
+    t, v = np.array(points, dtype=float).T
+    grid = np.arange(int(round(t[-1] / DT)) + 1) * DT
+    return Cycle(name, grid, np.interp(grid, t, v / 3.6), np.zeros_like(grid))
+
+
+def repeated(cycle: Cycle, times: int) -> Cycle:
+    v = np.concatenate([cycle.speed_mps[:-1]] * times + [cycle.speed_mps[-1:]])
+    grid = np.arange(len(v)) * DT
+    return Cycle(f'{cycle.name}x{times}', grid, v, np.zeros_like(v))
+
+
+def energy_terms(result):
+    """Battery DC energy and its destinations (J), aligned to the one-step coupling."""
+    s = result.signals
+    battery = np.sum(s['delivered_power_w'][1:]) * DT
+    losses = np.sum(s['motor_inverter_loss_w'][:-1] + s['gear_loss_w'][:-1]) * DT
+    aux = np.sum(s['aux_power_w'][1:]) * DT
+    thermal = np.sum(s['thermal_power_w'][1:]) * DT
+    wheel = s['wheel_work_j'][-1]
+    return battery, wheel, losses, aux, thermal
+
+
+@pytest.mark.parametrize('vehicle,cycle', [('vw_egolf', 'udds'), ('vw_egolf', 'us06'), ('iium_lfp', 'hwfet')])
+def test_energy_balance_within_one_percent(vehicle, cycle):
+    result = Engine(Scenario.from_names(vehicle, cycle, soc0=0.9), record_cells=False).run()
+    battery, wheel, losses, aux, thermal = energy_terms(result)
+    assert battery > 0
+    assert abs(battery - (wheel + losses + aux + thermal)) / battery < 0.01
+    assert wheel > 0 and losses > 0 and aux > 0
+
+
+def test_coast_down_matches_the_analytic_road_load_solution(egolf):
+    veh = VehicleDynamics(egolf, speed0_mps=100 / 3.6)
+    m, w = veh.effective_mass_kg, veh.wind_mps
+    r = egolf.body.rolling_resistance * egolf.body.mass_kg * GRAVITY_MPS2
+    c = veh.aero_n_per_mps2
+    u0 = 100 / 3.6 + w
+    k = math.sqrt(c / r)
+    t_stop = m / math.sqrt(r * c) * (math.atan(u0 * k) - math.atan(w * k))
+    speeds = [veh.initial().speed_mps]
+    while speeds[-1] > 0.0:
+        speeds.append(veh.step(0.0, 0.0).speed_mps)
+    t = np.arange(len(speeds)) * DT
+    analytic = np.tan(np.arctan(u0 * k) - t * math.sqrt(r * c) / m) / k - w
+    moving = t < t_stop - DT
+    assert np.max(np.abs(np.asarray(speeds)[moving] - analytic[moving])) < 1e-6
+    assert abs(t[-1] - t_stop) <= DT
+    # 100 km/h -> 0 coast-down takes minutes for a low-drag EV
+    assert 60.0 < t_stop < 400.0
+
+
+@pytest.mark.parametrize('soh', [1.0, 0.9, 0.8])
+def test_constant_current_discharge_drains_soh_times_nominal(egolf, soh):
+    current_a = 37.0  # C/3 of the pack's three 37 Ah cells in parallel
+    pack = BatteryPack(egolf, soh=soh, soc0=1.0, ambient_c=35.0, aux_current_a=current_a, seed=3)
+    drained_ah = 0.0
+    out = pack.initial()
+    soc_start = out.soc
+    while out.soc > 0.05:
+        out = pack.step(0.0, 35.0)
+        drained_ah += -out.current_a * DT / 3600.0
+    nominal = egolf.design_capacity_ah
+    assert out.capacity_ah == pytest.approx(soh * nominal, rel=1e-12)
+    # coulomb counting: every amp-hour drawn moves the pack SOC by 1 / (SOH x nominal)
+    assert drained_ah / (soc_start - out.soc) == pytest.approx(soh * nominal, rel=1e-9)
+    assert not out.faults.under_voltage
+    # and the whole capacity is there: keep draining until the BMS stops the current
+    while -out.current_a > 1e-3 * current_a:
+        out = pack.step(0.0, 35.0)
+        drained_ah += -out.current_a * DT / 3600.0
+    assert drained_ah == pytest.approx(soh * nominal, rel=0.03)
+    assert drained_ah <= soh * nominal
+    assert out.limits.discharge_current_limit_a < 1e-3 * current_a
+
+
+def test_braking_raises_soc_through_regeneration(egolf):
+    cycle = synthetic_cycle([(0, 0), (20, 60), (60, 60), (80, 0), (90, 0)], 'brake')
+    s = Engine(Scenario(egolf, cycle, soc0=0.7, ambient_c=35.0, aux_current_a=0.0)).run().signals
+    braking = (s['time_s'] > 61) & (s['time_s'] < 76)
+    assert np.all(s['thermal_power_w'] == 0.0)
+    assert np.all(s['pack_current_a'][braking] > 0)
+    i0, i1 = np.flatnonzero(braking)[[0, -1]]
+    assert s['soc'][i1] > s['soc'][i0]
+    assert np.all(s['brake_pedal'][braking] > 0)
+    # regen is faded out at low speed: friction takes over near standstill
+    slow = (s['speed_mps'] > 0) & (s['speed_mps'] < egolf.motor.regen_fade_end_mps) & (s['brake_pedal'] > 0)
+    assert slow.sum() >= 2
+    assert np.all(s['brake_force_n'][slow] > 0)
+    assert np.all(s['traction_force_n'][slow] == 0)
+
+
+@pytest.mark.parametrize('ambient_c', [20.0, 35.0])
+def test_thermal_system_holds_30_to_40_degc_on_a_long_drive(egolf, ambient_c):
+    cycle = repeated(load_cycle('udds'), 3)
+    s = Engine(Scenario(egolf, cycle, soc0=0.95, ambient_c=ambient_c), record_cells=False).run().signals
+    in_band = np.flatnonzero(s['temp_min_c'] >= 30.0)
+    assert len(in_band) > 0
+    warm = in_band[0]
+    assert s['time_s'][warm] < 20 * 60  # warm-up from 20 degC within 20 minutes
+    assert np.all(s['temp_min_c'][warm:] >= 30.0 - 0.05)
+    assert np.all(s['temp_max_c'][warm:] <= 40.0 + 0.05)
+    if ambient_c == 35.0:
+        assert warm == 0
+
+
+def test_hot_pack_is_cooled_into_the_band(egolf):
+    cycle = repeated(load_cycle('us06'), 4)
+    s = Engine(Scenario(egolf, cycle, soc0=0.95, ambient_c=45.0), record_cells=False).run().signals
+    assert 2.0 in s['thermal_mode']  # cooling
+    cooled = np.flatnonzero(s['temp_max_c'] <= 40.0)
+    assert len(cooled) > 0
+    assert np.all(s['temp_max_c'][cooled[0]:] <= 40.0 + 0.05)
+
+
+def test_soh_scales_the_soc_drop(egolf):
+    drops = {}
+    for soh in (0.99, 0.93):
+        s = Engine(Scenario(egolf, load_cycle('udds'), soh=soh, soc0=0.9), record_cells=False).run().signals
+        drops[soh] = s['soc'][0] - s['soc'][-1]
+    assert drops[0.93] / drops[0.99] == pytest.approx(0.99 / 0.93, rel=0.01)
+
+
+def test_driver_tracks_udds_within_1_kmh(udds_run):
+    s = udds_run.signals
+    rms_kmh = math.sqrt(np.mean((s['target_speed_mps'] - s['speed_mps']) ** 2)) * 3.6
+    assert rms_kmh < 1.0
+    assert np.all((s['accelerator_pedal'] >= 0) & (s['accelerator_pedal'] <= 1))
+    assert np.all((s['brake_pedal'] >= 0) & (s['brake_pedal'] <= 1))
+    assert np.all(s['accelerator_pedal'] * s['brake_pedal'] == 0)
+
+
+def test_lfp_driver_tracks_udds_within_1_kmh():
+    s = Engine(Scenario.from_names('iium_lfp', 'udds', soc0=0.6), record_cells=False).run().signals
+    rms_kmh = math.sqrt(np.mean((s['target_speed_mps'] - s['speed_mps']) ** 2)) * 3.6
+    assert rms_kmh < 1.0
+
+
+def test_speed_never_negative_and_standstill_holds(udds_run):
+    s = udds_run.signals
+    assert np.all(s['speed_mps'] >= 0.0)
+    stopped = s['target_speed_mps'] == 0.0
+    assert np.all(s['speed_mps'][stopped][5:] < 0.5)
+
+
+def test_same_seed_same_numbers_other_seed_other_cells(egolf):
+    cycle = load_cycle('udds').head(60)
+    a = Engine(Scenario(egolf, cycle, seed=7)).run()
+    b = Engine(Scenario(egolf, cycle, seed=7)).run()
+    c = Engine(Scenario(egolf, cycle, seed=8)).run()
+    for name in a.signals:
+        assert np.array_equal(a.signals[name], b.signals[name]), name
+    for name in a.cells:
+        assert np.array_equal(a.cells[name], b.cells[name]), name
+    assert not np.array_equal(a.cells['cell_voltage_v'], c.cells['cell_voltage_v'])
+
+
+def test_cells_aggregate_to_the_pack(udds_run, egolf):
+    cells, s = udds_run.cells, udds_run.signals
+    k = 5000
+    group_v = cells['cell_voltage_v'][k][:, 0]
+    assert np.sum(group_v) == pytest.approx(s['pack_voltage_v'][k], rel=1e-6)
+    # parallel cells share the group voltage and their currents add up to the pack current
+    assert np.all(cells['cell_voltage_v'][k] == group_v[:, None])
+    assert np.sum(cells['cell_current_a'][k], axis=1) == pytest.approx(np.full(88, s['pack_current_a'][k]), rel=1e-4)
+    assert s['temp_min_c'][k] <= s['temp_mean_c'][k] <= s['temp_max_c'][k]
+    # seeded spread: cells differ, by about the 10 mV of a healthy pack
+    spread_mv = (group_v.max() - group_v.min()) * 1000
+    assert 2.0 < spread_mv < 40.0
+    assert cells['cell_voltage_v'].shape == (len(s['time_s']), egolf.pack.series, egolf.pack.parallel)
+
+
+def test_lumped_pack_is_close_to_the_full_pack(udds_run, egolf):
+    lumped = Engine(Scenario(egolf, load_cycle('udds'), soc0=0.9, lumped=True)).run().signals
+    full = udds_run.signals
+    assert lumped['soc'][-1] == pytest.approx(full['soc'][-1], abs=2e-3)
+    assert np.max(np.abs(lumped['pack_voltage_v'] - full['pack_voltage_v'])) < 2.0
+
+
+def test_voltage_window_and_limits_hold_near_empty(egolf):
+    pack = BatteryPack(egolf, soh=1.0, soc0=0.03, ambient_c=25.0, aux_current_a=0.0, seed=1, temp0_c=25.0)
+    for _ in range(600):
+        out = pack.step(150_000.0, 25.0)  # ask for far more than the pack can give
+        assert out.cell_voltage_v.min() >= egolf.cell.v_min - 1e-6
+        assert out.soc >= 0.0
+    assert out.faults.over_current  # the request was derated and flagged
+    assert out.delivered_power_w < 150_000.0
+
+
+def test_regen_cannot_overcharge_a_full_pack(egolf):
+    pack = BatteryPack(egolf, soh=1.0, soc0=0.995, ambient_c=25.0, aux_current_a=0.0, seed=1, temp0_c=35.0)
+    for _ in range(600):
+        out = pack.step(-60_000.0, 25.0)
+        assert out.cell_voltage_v.max() <= egolf.cell.v_max + 1e-6
+    assert out.cell_soc.max() <= 1.0
+
+
+def test_resistance_grows_as_soh_falls(egolf):
+    new = BatteryPack(egolf, soh=1.0, soc0=0.5, ambient_c=25.0, aux_current_a=0.0, seed=1, temp0_c=25.0)
+    old = BatteryPack(egolf, soh=0.8, soc0=0.5, ambient_c=25.0, aux_current_a=0.0, seed=1, temp0_c=25.0)
+    factor = 1.0 + egolf.aging.resistance_growth_per_soh_loss * 0.2
+    assert old._pack_r / new._pack_r == pytest.approx(factor, rel=1e-9)
+
+
+def test_dc_chopper_follows_seed_2_equations():
+    from ev_sim_ros.model.motor import DcChopperMotor
+
+    veh = load_vehicle('iium_lfp')
+    motor = DcChopperMotor(veh.motor)
+    omega, v_bat = 200.0, 240.0
+    for torque in (50.0, 120.0, -40.0):
+        for _ in range(20):  # settles within the 30 ms armature time constant
+            res = motor.apply(torque, omega, v_bat, DT)
+        k = motor.emf_constant(omega)
+        i_a = motor.armature_current_a
+        assert -1.0 <= motor.duty <= 1.0
+        # eq. 5 at steady state: U_ch - e_a = R i_a with U_ch = d U_bat (eq. 7)
+        assert motor.duty * v_bat - k * omega == pytest.approx(veh.motor.armature_resistance_ohm * i_a, rel=1e-6)
+        # eq. 8: battery-side current = duty x armature current
+        assert res.dc_power_w / v_bat == pytest.approx(motor.duty * i_a, rel=1e-6)
+        # torque = k i_a less friction; power balance closes
+        assert res.dc_power_w == pytest.approx(res.torque_nm * omega + res.loss_w, rel=1e-9)
