@@ -164,7 +164,7 @@ def flatten(msg: Any, prefix: str) -> Iterator[tuple[str, Any]]:
         if _numeric(value):
             yield key, float(value)
         elif type(value).__name__ == 'Time':
-            yield key, value.sec + value.nanosec * 1e-9
+            yield key, (value.sec * 1_000_000_000 + value.nanosec) / 1e9  # as time_s
         elif isinstance(value, (list, tuple, np.ndarray, bytes)) and all(_numeric(v) for v in value):
             yield key, np.asarray(list(value), dtype=float)
         elif hasattr(value, '__slots__'):
