@@ -25,7 +25,7 @@ driver:
   kp_per_s: 2.0                 # estimate: same driver as the e-Golf (gains act on acceleration, not on the vehicle)
   ki_per_s2: 0.5                # estimate: as above
   standstill_brake_pedal: 0.3   # estimate: holds the car at rest
-  feedforward: true
+  feedforward: true             # the driver reads the cycle ahead (as on a dynamometer screen)
 
 motor:
   kind: dc_chopper              # seed 2: DC motor, chopper current = duty x armature current (eq. 8)
@@ -59,7 +59,7 @@ cell:
   r1_ohm: 0.0005                # estimate: polarisation ~50 % of R0
   tau1_s: 40.0                  # estimate: LFP polarisation relaxes over tens of seconds
   arrhenius_temperature_k: 2500 # estimate: fitted to the Sony R_dch(T) table [S25]: ~x1.6 from 25 to 10 degC, ~x0.8 at 40 degC
-  reference_temp_c: 25.0
+  reference_temp_c: 25.0        # temperature at which r0_ohm, r1_ohm and the OCV table hold [S25 tables at 25 degC]
   v_min: 2.5                    # estimate: usual LFP discharge cut-off
   v_max: 3.65                   # estimate: usual LFP charge limit
   max_discharge_current_a: 258  # estimate: 3 C continuous for large-format LFP
