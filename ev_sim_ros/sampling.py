@@ -226,7 +226,9 @@ class PlanRecorder:
         self._offered_qos = offered_qos or (lambda _name: None)
         contract = topic_contract()
         self._default_qos = [qos_profile(depth=contract.qos_depth)]
-        self._types = plan.source_topics
+        # /clock always: sim_clock (wait_for:=recorder) counts the recorder by its /clock subscription.
+        clock = contract.topic('/clock')
+        self._types = {clock.name: clock.type, **plan.source_topics}
         self._stamped = {name: stamp_position(t) for name, t in self._types.items()}
         self._recorded = {t.name for t in plan.topics}
         self._samplers: dict[str, list[_Sampler]] = {}

@@ -54,3 +54,26 @@ def wait_for_file(folder: Path, timeout: float = 60.0) -> Path:
             return files[0]
         time.sleep(0.1)
     raise TimeoutError(f'no MCAP file appeared in {folder}')
+
+
+SUITE_NODES = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
+
+
+def run_suite(env: dict[str, str], cycle: str, duration_s: float, timeout: float = 600.0) -> None:
+    """Run the real node suite in lockstep at max rate to the cycle's end (sim_clock waits for the recorder)."""
+    scenario = ['-p', f'cycle:={cycle}', '-p', f'duration_s:={duration_s}']
+    nodes = [subprocess.Popen([sys.executable, '-m', f'ev_sim_ros.nodes.{n}_node', '--ros-args', *scenario,
+                               '-p', 'use_sim_time:=true'], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for n in SUITE_NODES]
+    try:
+        clock = subprocess.run([sys.executable, '-m', 'ev_sim_ros.nodes.sim_clock_node', '--ros-args', *scenario,
+                                '-p', 'rate:=max', '-p', 'wait_for:=recorder'], env=env, timeout=timeout,
+                               capture_output=True, text=True)
+        assert clock.returncode == 0, clock.stdout + clock.stderr
+        for node in nodes:
+            assert node.wait(timeout=60) == 0
+    finally:
+        for node in nodes:
+            if node.poll() is None:
+                node.kill()
+                node.wait()

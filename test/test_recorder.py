@@ -12,7 +12,7 @@ import pytest
 from drive_publisher import value
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from ros_helpers import HERE, ros_env, run_drive, start_recorder, stop, wait_for_file
+from ros_helpers import HERE, ros_env, run_drive, run_suite, start_recorder, stop, wait_for_file
 
 from ev_sim_ros import logs
 from ev_sim_ros.contracts import topic_contract
@@ -79,6 +79,34 @@ def test_records_a_drive_that_both_readers_decode(tmp_path):
     bat = channels['/ev/battery/state']
     assert bat.metadata['topic_type_hash'] == type_hash('sensor_msgs/msg/BatteryState')
     assert 'reliability: reliable' in bat.metadata['offered_qos_profiles']
+
+
+def test_records_the_real_suite_in_lockstep_exactly(tmp_path):
+    import numpy as np
+
+    from ev_sim_ros.engine import Engine, Scenario
+    from ev_sim_ros.model.cycle import load_cycle
+    from ev_sim_ros.model.params import load_vehicle
+
+    env = ros_env()
+    rec = start_recorder(env, output_dir=tmp_path, plan='paper+full', vehicle='vw_egolf', cycle='udds')
+    try:
+        run_suite(env, 'udds', 60.0)
+    finally:
+        code, out = stop(rec, signal.SIGINT)
+    assert code == 0, out
+    log = logs.load(wait_for_file(tmp_path, timeout=1))
+    counts = {name: len(log[name].time_s) for name in logs.PAPER_SIGNALS}
+    assert counts == {'speed_mps': 4, 'pack_current_a': 601, 'pack_voltage_v': 601, 'soc': 6,
+                      'pack_temperature_c': 2, 'ambient_temperature_c': 1}
+    oracle = Engine(Scenario(vehicle=load_vehicle('vw_egolf'), cycle=load_cycle('udds').head(60.0))).run()
+    f32 = np.float32
+    assert np.array_equal(log['battery/state.current'].value, f32(oracle['pack_current_a']))
+    assert np.array_equal(log['pack_voltage_v'].value, f32(oracle['pack_voltage_v']))
+    assert np.array_equal(log['soc'].value, f32(oracle['soc'][::110]))
+    assert np.array_equal(log['speed_mps'].value, oracle['speed_mps'][::190])
+    assert np.array_equal(log['pack_temperature_c'].value, f32(oracle['temp_mean_c'][::410]))
+    assert len(log['/clock.clock'].time_s) >= 601
 
 
 def test_type_hash_matches_what_the_ros_graph_reports(monkeypatch):

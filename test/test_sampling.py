@@ -123,7 +123,7 @@ def test_plan_recorder_writes_table_i_channels(tmp_path):
     steps = 2500  # 0 .. 249.9 s
     with Rosbag2McapWriter(path) as writer:
         rec = PlanRecorder(resolve_plan('paper'), writer)
-        assert set(rec.topics) == {'/ev/battery/state', '/ev/vehicle/odom', '/ev/ambient/temperature'}
+        assert set(rec.topics) == {'/ev/battery/state', '/ev/vehicle/odom', '/ev/ambient/temperature', '/clock'}
         for k in range(steps):
             rec.on_message('/ev/vehicle/odom', serialize_message(_odom(k)))
             rec.on_message('/ev/battery/state', serialize_message(_battery(k)))
@@ -141,7 +141,7 @@ def test_plan_recorder_writes_table_i_channels(tmp_path):
     assert list(log['ambient_temperature_c'].value) == [10.0 + k / 16 for k in steps_at['ambient_temperature_c']]
 
     with open(path, 'rb') as f:
-        for schema, channel, message, decoded in make_reader(
+        for schema, _channel, message, decoded in make_reader(
                 f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=['/ev/log/soc']):
             assert schema.name == 'sensor_msgs/msg/BatteryState'
             stamp = decoded.header.stamp.sec * NS_PER_S + decoded.header.stamp.nanosec
