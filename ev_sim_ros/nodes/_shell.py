@@ -86,6 +86,8 @@ def _checked_override(name: str, value: Any) -> Any:
     typ = type(default)
     if typ is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
+    elif typ is str and isinstance(value, int | float) and not isinstance(value, bool):
+        value = str(value)  # rate:=10 arrives as an integer
     if type(value) is not typ:
         raise StartError(f"parameter '{name}' must be a {typ.__name__}, got {value!r} ({text})")
     if bounds is not None and not (bounds[0] <= value <= bounds[1]):
@@ -169,6 +171,11 @@ class SubsystemNode(Node):
             clock = contract.topic('/clock')
             self.create_subscription(message_class(clock.type), clock.name, self._on_clock,
                                      QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            # one /clock subscription, not two: this reliable one also sets the node's ROS time
+            ts = self._time_source
+            if ts._clock_sub is not None:
+                self.destroy_subscription(ts._clock_sub)
+                ts._clock_sub = None
             self._waiting_log = f'lockstep: waiting for {clock.name} from sim_clock'
         else:
             self._latest: dict[str, tuple[Any, float]] = {}
@@ -216,6 +223,7 @@ class SubsystemNode(Node):
 
     # lockstep
     def _on_clock(self, msg: Any) -> None:
+        self._time_source.clock_callback(msg)
         k = int(round((msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) / self.period_ns))
         if k <= self._clock_k:
             return

@@ -1,0 +1,36 @@
+# ROS 2 parameters of the ev_sim_ros nodes, loaded by launch/ev_sim.launch.py and `ev-sim bringup`
+# (`--ros-args --params-file`). Every parameter is declared by its node with a descriptor
+# (`ros2 param describe <node> <name>` shows description, unit and range).
+# Launch arguments and bringup options override these values.
+
+/**:                                   # shared by every node (recorder and gateway read the scenario too)
+  ros__parameters:
+    vehicle: vw_egolf                 # built-in name (config/vehicles/<name>.yaml) or path to a vehicle YAML
+    cycle: udds                       # built-in cycle (udds, hwfet, us06, wltc3a, wltc3b) or path to a CSV
+    duration_s: 0.0                   # [s] run only the first part of the cycle; 0 = all of it
+    soh: 1.0                          # [1] battery state of health, 0.5..1
+    ambient_c: 20.0                   # [degC] outside air temperature
+    soc0: 0.8                         # [1] initial state of charge
+    seed: 1                           # random seed of the cell-to-cell spread
+    stale_after_periods: 3            # real time: inputs older than 3 periods (0.3 s) are stale
+    qos_depth: 10                     # history depth of the reliable topics
+
+driver:
+  ros__parameters:
+    wind_mps: .nan                    # [m/s] head-wind; NaN = the vehicle file's value
+
+vehicle_dynamics:
+  ros__parameters:
+    wind_mps: .nan                    # [m/s] head-wind; NaN = the vehicle file's value
+
+battery_pack:
+  ros__parameters:
+    aux_current_a: -1.0               # [A] auxiliary current; -1 = the vehicle file's value
+    lumped: false                     # true: one equivalent cell stands for every cell
+    pack_temp0_c: .nan                # [degC] initial pack temperature; NaN = ambient
+
+sim_clock:
+  ros__parameters:
+    rate: max                         # 'max' or a real-time factor such as '1' or '10'
+    wait_for: ''                      # comma-separated observer nodes to wait for before step 0
+    repeat_s: 1.0                     # [s] republish /clock after this long without progress
