@@ -36,7 +36,8 @@ from ev_sim_ros.errors import ConfigError, EvSimError
 from ev_sim_ros.messages import InputError, period_ns, step_of
 
 LOCKSTEP_NODES = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
-ACK_TIMEOUT_S = 2.0
+ACK_TIMEOUT_S = 0.5          # lockstep end: wait this long at most for subscribers to acknowledge
+END_TIMEOUT_S = 10.0         # lockstep end: leave even if sim_clock is still there after this long
 
 # name: (default, description with unit, (min, max) or None)
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
@@ -235,7 +236,7 @@ class SubsystemNode(Node):
         self._advance()
 
     def _advance(self) -> None:
-        while self.k <= self._clock_k and not self.finished:
+        while self.k <= self._clock_k and self.k < self.n_steps:
             k = self.k
             if k == 0:
                 out = self.model.initial()
@@ -253,13 +254,24 @@ class SubsystemNode(Node):
             self.k += 1
             if self.k >= self.n_steps:
                 self._finish()
+                return
 
     def _finish(self) -> None:
+        """Last step published: stay until sim_clock has seen the whole suite finish and left."""
+        self.get_logger().info(f'cycle done: published steps 0..{self.k - 1}')
+        self._done_at = time.monotonic()
+        self._clock_name = topic_contract().topic('/clock').name
+        self.create_timer(0.02, self._on_done_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_done_timer(self) -> None:
+        if self.finished:
+            return
+        if self.count_publishers(self._clock_name) and time.monotonic() - self._done_at < END_TIMEOUT_S:
+            return
         from rclpy.duration import Duration
 
-        for pub in self._pubs.values():
+        for pub in self._pubs.values():  # observers (recorder) have everything before the process ends
             pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
-        self.get_logger().info(f'cycle done: published steps 0..{self.k - 1}')
         self.finished = True
 
     # real time

@@ -1,0 +1,199 @@
+"""Run the ROS 2 node suite, each node its own process (what ros2 launch does, without the ros2 CLI).
+
+Without ``--rate`` the nodes run in real time on 10 Hz wall-clock timers until Ctrl-C. With
+``--rate max`` (or a real-time factor such as 1 or 10) they run in lockstep sim time behind
+``sim_clock`` and the run ends by itself with the cycle (exit status 0). Ctrl-C and SIGTERM are
+forwarded to every node; a node that dies stops the others and the exit status is 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ev_sim_ros.errors import UserError
+from ev_sim_ros.resources import config_path
+
+SUBSYSTEMS = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
+STOP_TIMEOUT_S = 2.0          # each node must end this long after SIGINT, else it is killed
+FINISH_TIMEOUT_S = 10.0       # sim time: the nodes' own end after sim_clock's
+OBSERVER_GRACE_S = 1.0        # sim time: observers keep receiving this long after the drive ends
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``ev-sim bringup`` (those of ``ev-sim simulate`` plus the runtime's)."""
+    p.add_argument('--vehicle', default=None, help='built-in vehicle (vw_egolf, iium_lfp) or a YAML path')
+    p.add_argument('--cycle', default=None, help='udds, hwfet, us06, wltc3a, wltc3b, or a CSV path')
+    p.add_argument('--soh', type=float, default=None, help='state of health, fraction of nominal capacity')
+    p.add_argument('--ambient-c', type=float, default=None, help='ambient temperature [degC]')
+    p.add_argument('--soc0', type=float, default=None, help='initial state of charge, 0..1')
+    p.add_argument('--seed', type=int, default=None, help='seed of the cell-to-cell spread')
+    p.add_argument('--duration-s', type=float, default=None, help='run only the first part of the cycle [s]')
+    p.add_argument('--rate', default=None,
+                   help="lockstep sim time at 'max' speed or a real-time factor (1, 10, ...); omitted: real time")
+    p.add_argument('--out', type=Path, default=Path('ev_sim_logs'),
+                   help='folder for everything the run writes: the MCAP recording, node logs (default: ev_sim_logs)')
+    p.add_argument('--params-file', type=Path, default=None,
+                   help='ROS params file (default: the installed config/ros_params.yaml)')
+    p.add_argument('--no-record', action='store_true', help='do not start the MCAP recorder')
+    p.add_argument('--no-can', action='store_true', help='do not start the CAN gateway')
+
+
+def _rate(text: str | None) -> str | None:
+    if text is None or text.lower() == 'max':
+        return None if text is None else 'max'
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value > 0.0:
+        raise UserError(f"--rate {text!r}: give 'max' or a positive real-time factor such as 1 or 10")
+    return repr(value)
+
+
+def _has_module(name: str) -> bool:
+    return importlib.util.find_spec(f'ev_sim_ros.nodes.{name}_node') is not None
+
+
+def plan(args: argparse.Namespace) -> dict[str, list[str]]:
+    """Node name -> command line, for the options given."""
+    rate = _rate(args.rate)
+    sim_time = rate is not None
+    params_file = args.params_file or config_path('ros_params.yaml')
+    if not Path(params_file).is_file():
+        raise UserError(f'--params-file {params_file}: no such file')
+    overrides = {'vehicle': args.vehicle, 'cycle': args.cycle, 'soh': args.soh, 'ambient_c': args.ambient_c,
+                 'soc0': args.soc0, 'seed': args.seed, 'duration_s': args.duration_s}
+    scenario = [f'{k}:={v!r}' if isinstance(v, float) else f'{k}:={v}' for k, v in overrides.items()
+                if v is not None]
+    observers = []
+    if not args.no_record and _has_module('recorder'):
+        observers.append('recorder')
+    if not args.no_can and _has_module('bms_gateway'):
+        observers.append('bms_gateway')
+
+    def command(name: str, *params: str) -> list[str]:
+        cmd = [sys.executable, '-m', f'ev_sim_ros.nodes.{name}_node', '--ros-args', '--params-file',
+               str(params_file)]
+        for param in params:
+            cmd += ['-p', param]
+        return cmd
+
+    sim = f'use_sim_time:={str(sim_time).lower()}'
+    nodes = {name: command(name, *scenario, sim) for name in SUBSYSTEMS}
+    if sim_time:
+        nodes['sim_clock'] = command('sim_clock', f'rate:={rate}',
+                                     'wait_for:=' + ','.join(n for n in observers if n == 'recorder'))
+    for name in observers:
+        extra = [f'output_dir:={args.out}'] if name == 'recorder' else []
+        nodes[name] = command(name, *scenario, sim, *extra)
+    return nodes
+
+
+class Suite:
+    """The running node processes; stops them all, each within STOP_TIMEOUT_S."""
+
+    def __init__(self, commands: dict[str, list[str]], env: dict[str, str]) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        for name, cmd in commands.items():
+            # own session: a terminal's Ctrl-C reaches bringup only, which forwards it once
+            self.procs[name] = subprocess.Popen(cmd, env=env, start_new_session=True)
+
+    def exited(self) -> dict[str, int]:
+        """Name -> exit status of the processes that have ended."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, names: list[str] | None = None) -> dict[str, int]:
+        """SIGINT ``names`` (default all), SIGKILL what is still alive after STOP_TIMEOUT_S."""
+        targets = [n for n in (names or list(self.procs)) if self.procs[n].poll() is None]
+        for n in targets:
+            self.procs[n].send_signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for n in targets:
+            try:
+                self.procs[n].wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f'ev-sim bringup: {n} did not end within {STOP_TIMEOUT_S:g} s of SIGINT: killed',
+                      file=sys.stderr)
+                self.procs[n].kill()
+                self.procs[n].wait()
+        return {n: self.procs[n].returncode for n in targets}
+
+
+def _failed(status: dict[str, int], allow_zero: bool) -> tuple[str, int] | None:
+    for name, rc in status.items():
+        if rc != 0 or not allow_zero:
+            return name, rc
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the suite, supervise it, and return 0 on a clean end (1 if a node died)."""
+    commands = plan(args)
+    sim_time = 'sim_clock' in commands
+    args.out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.setdefault('ROS_LOG_DIR', str((args.out / 'ros_log').resolve()))
+    stop_signal: list[int] = []
+
+    def on_signal(signum, _frame) -> None:
+        stop_signal.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    mode = f'lockstep sim time at rate {args.rate}' if sim_time else 'real time (Ctrl-C to stop)'
+    print(f'ev-sim bringup: starting {", ".join(commands)} in {mode}', file=sys.stderr)
+    suite = Suite(commands, env)
+    drive = [*SUBSYSTEMS, 'sim_clock'] if sim_time else list(SUBSYSTEMS)
+    try:
+        while True:
+            time.sleep(0.05)
+            if stop_signal:
+                suite.stop()
+                print(f'ev-sim bringup: stopped by {signal.Signals(stop_signal[0]).name}', file=sys.stderr)
+                return 0
+            status = suite.exited()
+            failed = _failed(status, allow_zero=sim_time)
+            if failed is not None:
+                name, rc = failed
+                print(f'ev-sim bringup: node {name} exited with status {rc}: stopping the others',
+                      file=sys.stderr)
+                suite.stop()
+                return 1
+            if sim_time and 'sim_clock' in status:
+                return _finish(suite, drive, stop_signal)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _finish(suite: Suite, drive: list[str], stop_signal: list[int]) -> int:
+    """Sim time: the drive ended; let the nodes finish, give observers a grace period, stop them."""
+    deadline = time.monotonic() + FINISH_TIMEOUT_S
+    while time.monotonic() < deadline and not stop_signal:
+        status = suite.exited()
+        if any(rc != 0 for rc in status.values()):
+            break
+        if all(n in status for n in drive):
+            break
+        time.sleep(0.05)
+    observers = [n for n in suite.procs if n not in drive]
+    if observers and not stop_signal:
+        time.sleep(OBSERVER_GRACE_S)
+    suite.stop(observers)
+    late = [n for n in drive if suite.procs[n].poll() is None]
+    if late:
+        print(f'ev-sim bringup: {", ".join(late)} did not end with the drive: stopping', file=sys.stderr)
+        suite.stop(late)
+    bad = {n: rc for n, rc in suite.exited().items() if rc != 0}
+    if bad or late:
+        name, rc = next(iter(bad.items())) if bad else (late[0], suite.procs[late[0]].returncode)
+        print(f'ev-sim bringup: node {name} ended with status {rc}', file=sys.stderr)
+        return 1
+    print('ev-sim bringup: drive complete', file=sys.stderr)
+    return 0
