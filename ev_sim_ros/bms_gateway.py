@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import errno
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+import numpy as np
 
 from ev_sim_ros.can_codec import CanCodec
 from ev_sim_ros.vcan_sandbox import VCAN_SETUP
@@ -37,6 +39,7 @@ LIMIT_SIGNALS = {'charge_current_limit_a': 'ChargeCurrentLimit',
 TEMP_KEYS = {'temp_min_c': 'TempMin', 'temp_max_c': 'TempMax', 'temp_mean_c': 'TempMean'}
 QUEUE_FULL = (errno.ENOBUFS, errno.EAGAIN)
 NAN = math.nan
+TX_NICE = -10
 EPS_S = 1e-6  # deadlines within a microsecond count as due (float sums of clock steps)
 
 
@@ -64,8 +67,16 @@ def _num(text: str | None) -> float:
         return NAN
 
 
-def _finite(values) -> list[float]:
-    return [v for v in values if not math.isnan(v)]
+def _extremes(cells: np.ndarray, prefix: str, with_index: bool) -> dict[str, float]:
+    """Min/max (and where) of the finite cells; NaN when there are none."""
+    finite = ~np.isnan(cells)
+    if not finite.any():
+        out = {f'{prefix}Min': NAN, f'{prefix}Max': NAN}
+        return out | ({f'{prefix}MinIndex': NAN, f'{prefix}MaxIndex': NAN} if with_index else {})
+    masked_lo, masked_hi = np.where(finite, cells, np.inf), np.where(finite, cells, -np.inf)
+    lo, hi = int(np.argmin(masked_lo)), int(np.argmax(masked_hi))
+    out = {f'{prefix}Min': float(cells[lo]), f'{prefix}Max': float(cells[hi])}
+    return out | ({f'{prefix}MinIndex': lo, f'{prefix}MaxIndex': hi} if with_index else {})
 
 
 class Gateway:
@@ -102,22 +113,17 @@ class Gateway:
 
     def on_battery_state(self, msg, now_s: float) -> None:
         """sensor_msgs/BatteryState -> pack V/I, SOC, capacities, cells, supply status/health."""
-        cells_v = [float(v) for v in msg.cell_voltage]
-        cells_t = [float(t) for t in msg.cell_temperature]
-        finite_v = _finite(cells_v)
+        cells_v = np.asarray(msg.cell_voltage, dtype=float)
+        cells_t = np.asarray(msg.cell_temperature, dtype=float)
         values = {
             'PackVoltage': float(msg.voltage), 'PackCurrent': float(msg.current),
             'SOC': float(msg.percentage) * 100.0, 'RemainingCapacity': float(msg.charge),
             'FullCapacity': float(msg.capacity), 'SupplyStatus': int(msg.power_supply_status),
             'SupplyHealth': int(msg.power_supply_health), 'CellVoltage': cells_v, 'CellTemp': cells_t,
             'SOH': 100.0 * float(msg.capacity) / float(msg.design_capacity) if msg.design_capacity else NAN,
-            'CellVoltageMin': min(finite_v, default=NAN), 'CellVoltageMax': max(finite_v, default=NAN),
-            'CellVoltageMinIndex': cells_v.index(min(finite_v)) if finite_v else NAN,
-            'CellVoltageMaxIndex': cells_v.index(max(finite_v)) if finite_v else NAN,
+            'TempMean': float(msg.temperature), **_extremes(cells_t, 'Temp', with_index=False),
+            **_extremes(cells_v, 'CellVoltage', with_index=True),
         }
-        finite_t = _finite(cells_t)
-        values |= {'TempMean': float(msg.temperature),
-                   'TempMin': min(finite_t, default=NAN), 'TempMax': max(finite_t, default=NAN)}
         self._store('battery/state', now_s, values)
 
     def on_limits(self, msg, now_s: float) -> None:
@@ -174,6 +180,7 @@ class Gateway:
             self._t0, self._slot = now_s, {m.name: 0 for m in self.codec.messages}
             self._due = {m.name: now_s for m in self.codec.messages}
         sample = self.snapshot(now_s if clock_s is None else clock_s)
+        stamp = time.time()
         if self._bus is None:
             self._try_open()
         for spec in self.codec.messages:
@@ -185,16 +192,16 @@ class Gateway:
             if not catch_up:
                 self.stats.skipped += missed
             for _ in range(sends if sample is not None else 0):
-                self._send(spec.name, sample)
+                self._send(spec.name, sample, stamp)
             self._slot[spec.name] += missed + 1
             self._due[spec.name] = self._t0 + self._slot[spec.name] * spec.cycle_s
         return min(self._due.values())
 
-    def _send(self, name: str, sample: dict[str, Any]) -> None:
+    def _send(self, name: str, sample: dict[str, Any], stamp: float) -> None:
         bus = self._bus
         if bus is None:
             return
-        frame = self.codec.encode(name, sample, timestamp=time.time())
+        frame = self.codec.encode(name, sample, timestamp=stamp)
         if frame.clamped:
             self.stats.clamped += 1
             self._warn(f'{name}: {", ".join(frame.clamped)} outside the DBC range, sent clamped and flagged')
@@ -270,6 +277,10 @@ class WallScheduler(threading.Thread):
 
     def run(self) -> None:
         """Sleep until the next deadline, send what is due, repeat until stopped."""
+        try:  # ahead of the pack's own processes on a busy CPU, where allowed (root)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), TX_NICE)
+        except OSError:
+            pass
         while not self._stop_event.is_set():
             next_due = self._gateway.tick(time.monotonic(), self._clock_s(), catch_up=False)
             wait = next_due - time.monotonic()

@@ -57,6 +57,7 @@ class FrameSpec:
     array: str | None = None
     slots: int = 0
     pages: dict[int, list[str]] = field(default_factory=dict)  # page -> signal names by slot
+    page_signals: dict[int, list[Any]] = field(default_factory=dict)  # page -> signals by slot
     data_signals: list[Any] = field(default_factory=list)  # non-multiplexed payload signals
 
     @property
@@ -145,6 +146,7 @@ class CanCodec:
             spec.slots = len(pages[min(pages)])
             spec.array = re.sub(r'\d+$', '', pages[min(pages)][0].name)
             spec.pages = {p: [s.name for s in sigs] for p, sigs in pages.items()}
+            spec.page_signals = pages
         return spec
 
     @property
@@ -196,22 +198,25 @@ class CanCodec:
                 page = self._pages[name] % spec.page_count(len(cells))
                 self._pages[name] = page + 1
             values[spec.mux.name] = page
-            sig_by_name = {s.name: s for s in spec.message.signals}
-            for slot, sig_name in enumerate(spec.pages[page]):
+            for slot, sig in enumerate(spec.page_signals[page]):
                 index = page * spec.slots + slot
-                raw = cells[index] if index < len(cells) else None
-                values[sig_name], hit = self._array_value(sig_by_name[sig_name], raw)
+                raw = float(cells[index]) if index < len(cells) else None
+                values[sig.name], hit = self._array_value(sig, raw)
                 if hit:
-                    clamped.append(sig_name)
+                    clamped.append(sig.name)
         counter_range = (spec.counter.maximum or 2 ** spec.counter.length - 1) + 1
         values[spec.counter.name] = self._counters[name] % int(counter_range)
         self._counters[name] += 1
         values[spec.clamp.name] = int(bool(clamped))
         values[spec.crc.name] = 0
         data = bytearray(spec.message.encode(values, strict=True))
-        values[spec.crc.name] = self.checksum(spec, data)
-        data = spec.message.encode(values, strict=True)
-        msg = can.Message(arbitration_id=spec.frame_id, data=data,
+        crc = self.checksum(spec, data)
+        if spec.crc.start % 8 == 0 and spec.crc.length == 8 and spec.crc.scale == 1 and not spec.crc.offset:
+            data[spec.crc.start // 8] = crc  # a whole byte: the same bits cantools would write
+        else:
+            values[spec.crc.name] = crc
+            data = bytearray(spec.message.encode(values, strict=True))
+        msg = can.Message(arbitration_id=spec.frame_id, data=bytes(data),
                           is_extended_id=spec.message.is_extended_frame, timestamp=timestamp)
         return EncodedFrame(msg, clamped)
 

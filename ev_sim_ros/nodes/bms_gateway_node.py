@@ -50,6 +50,7 @@ class BmsGatewayNode(Node):
             fastest = min(m.cycle_s for m in self.gateway.codec.messages)
             self.create_timer(fastest, lambda: self.gateway.tick(self._now_s()))
         else:
+            sys.setswitchinterval(0.0005)  # the tx thread gets the GIL within 0.5 ms at a deadline
             self.scheduler = WallScheduler(self.gateway, self._now_s)
             self.scheduler.start()
         self.get_logger().info(f'sending {len(self.gateway.codec.messages)} DBC messages on '
@@ -87,3 +88,7 @@ def main(args=None) -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
