@@ -1,0 +1,145 @@
+"""120 s of UDDS through the four node processes over real DDS in lockstep, against the engine.
+
+Every signal a topic carries must equal the in-process engine's within 1e-9 (float32 fields of
+sensor_msgs/BatteryState at float32 precision); every step 0..n-1 is published exactly once,
+stamped k * 0.1 s, and every process ends by itself with status 0.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from node_suite import SUBSYSTEMS, Collector, NodeProcess, domain_id
+
+from ev_sim_ros.contracts import topic_contract
+from ev_sim_ros.engine import THERMAL_MODES, Engine, Scenario
+from ev_sim_ros.messages import driver_status_from_msg, stamp_ns, status_values
+from ev_sim_ros.model.cycle import load_cycle
+from ev_sim_ros.model.params import load_vehicle
+
+DURATION_S = 120.0
+SCENARIO = {'vehicle': 'vw_egolf', 'cycle': 'udds', 'soh': 0.9, 'ambient_c': 5.0, 'soc0': 0.7, 'seed': 3}
+F32 = np.float32
+
+
+def _get(obj, path: str):
+    for part in path.split('.'):
+        obj = getattr(obj, part)
+    return obj
+
+
+# topic key -> [(field path or callable, engine signal, precision)]
+FIELDS = {
+    'driver/pedals': [(lambda m: m.position[0], 'accelerator_pedal', 64), (lambda m: m.position[1], 'brake_pedal', 64)],
+    'driver/target_speed': [('twist.linear.x', 'target_speed_mps', 64)],
+    'powertrain/motor': [(lambda m: m.velocity[0], 'motor_speed_radps', 64),
+                         (lambda m: m.effort[0], 'motor_torque_nm', 64)],
+    'powertrain/traction_force': [('wrench.force.x', 'traction_force_n', 64)],
+    'powertrain/brake_force': [('wrench.force.x', 'brake_force_n', 64)],
+    'powertrain/power': [(lambda m, i=i: m.effort[i], name, 64) for i, name in enumerate(
+        ('dc_power_w', 'motor_inverter_loss_w', 'gear_loss_w'))],
+    'vehicle/odom': [('twist.twist.linear.x', 'speed_mps', 64), ('pose.pose.position.x', 'distance_m', 64)],
+    'vehicle/accel': [('accel.linear.x', 'accel_mps2', 64)],
+    'battery/state': [('voltage', 'pack_voltage_v', 32), ('current', 'pack_current_a', 32), ('percentage', 'soc', 32),
+                      ('charge', 'charge_ah', 32), ('temperature', 'temp_mean_c', 32)],
+    'battery/limits': [(lambda m, i=i: m.effort[i], name, 64) for i, name in enumerate(
+        ('charge_current_limit_a', 'discharge_current_limit_a', 'charge_power_limit_w', 'discharge_power_limit_w'))],
+    'battery/status': [(lambda m, key=key: float(status_values(m)[key]), key, 64) for key in
+                       ('temp_min_c', 'temp_max_c', 'thermal_power_w', 'coolant_temp_c', 'aux_power_w',
+                        'delivered_power_w')]
+    + [(lambda m: float(THERMAL_MODES.index(status_values(m)['thermal_mode'])), 'thermal_mode', 64)],
+    'ambient/temperature': [('temperature', 'ambient_c', 64)],
+}
+
+
+@pytest.fixture(scope='module')
+def lockstep_run(tmp_path_factory):
+    """Run the suite once in lockstep; collect every message; return (collector, processes, result)."""
+    contract = topic_contract()
+    domain = domain_id(0)
+    log_dir = tmp_path_factory.mktemp('lockstep')
+    topics = {t.name: t.type for t in contract.topics.values() if t.publisher in SUBSYSTEMS}
+    collector = Collector(domain, topics, name='lockstep_collector')
+    params = {**SCENARIO, 'duration_s': DURATION_S, 'use_sim_time': True}
+    procs = [NodeProcess(n, domain, log_dir, params) for n in SUBSYSTEMS]
+    try:
+        assert collector.wait_for_publishers(120.0), 'the nodes never came up'
+        procs.append(NodeProcess('sim_clock', domain, log_dir, {'rate': 'max', 'wait_for': 'lockstep_collector'}))
+        deadline = time.monotonic() + 300.0
+        while time.monotonic() < deadline and any(p.proc.poll() is None for p in procs):
+            time.sleep(0.2)
+        codes = {p.name: p.stop() for p in procs}
+        time.sleep(0.5)
+    finally:
+        for p in procs:
+            p.stop()
+        collector.close()
+    scenario = Scenario(vehicle=load_vehicle(SCENARIO['vehicle']), cycle=load_cycle('udds').head(DURATION_S),
+                        soh=SCENARIO['soh'], ambient_c=SCENARIO['ambient_c'], soc0=SCENARIO['soc0'],
+                        seed=SCENARIO['seed'])
+    result = Engine(scenario).run()
+    by_key = {t.key: collector.messages[t.name] for t in contract.topics.values() if t.name in topics}
+    return by_key, codes, procs, result
+
+
+@pytest.mark.ros
+def test_every_process_ends_by_itself_with_status_0(lockstep_run):
+    _msgs, codes, procs, _result = lockstep_run
+    logs = {p.name: p.output()[-2000:] for p in procs}
+    assert codes == dict.fromkeys([*SUBSYSTEMS, 'sim_clock'], 0), logs
+    assert 'cycle end at step 1200' in logs['sim_clock']
+
+
+@pytest.mark.ros
+def test_every_step_published_once_with_its_stamp(lockstep_run):
+    msgs, _codes, _procs, result = lockstep_run
+    n = len(result['time_s'])
+    assert n == 1201
+    for key, received in msgs.items():
+        if key == 'driver/status':
+            steps = [driver_status_from_msg(m)[0] for m in received]
+            ends = [driver_status_from_msg(m)[1] for m in received]
+            assert ends == [k == n - 1 for k in steps]
+        else:
+            steps = [round(stamp_ns(m) / 1e8) for m in received]
+            assert [stamp_ns(m) for m in received] == [k * 100_000_000 for k in steps]
+        assert sorted(steps) == list(range(n)), f'{key}: {len(steps)} messages'
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('key', sorted(FIELDS))
+def test_topic_signals_equal_the_engine(lockstep_run, key):
+    msgs, _codes, _procs, result = lockstep_run
+    received = sorted(msgs[key], key=stamp_ns)
+    assert len(received) == len(result['time_s'])
+    for field, signal, bits in FIELDS[key]:
+        get = field if callable(field) else (lambda m, f=field: _get(m, f))
+        got = np.array([get(m) for m in received], dtype=float)
+        want = result[signal]
+        if bits == 32:
+            np.testing.assert_array_equal(got, want.astype(F32).astype(float), err_msg=f'{key} {signal}')
+        else:
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9, err_msg=f'{key} {signal}')
+
+
+@pytest.mark.ros
+def test_cell_arrays_equal_the_engine(lockstep_run):
+    msgs, _codes, _procs, result = lockstep_run
+    received = sorted(msgs['battery/state'], key=stamp_ns)
+    volts = np.array([np.asarray(m.cell_voltage) for m in received])
+    temps = np.array([np.asarray(m.cell_temperature) for m in received])
+    n = len(received)
+    np.testing.assert_array_equal(volts, result.cells['cell_voltage_v'].reshape(n, -1))
+    np.testing.assert_array_equal(temps, result.cells['cell_temp_c'].reshape(n, -1))
+    assert volts.shape[1] == 264
+
+
+@pytest.mark.ros
+def test_the_drive_is_not_trivial(lockstep_run):
+    """The comparison covers a real drive: the car moves, regenerates and the pack discharges."""
+    _msgs, _codes, _procs, result = lockstep_run
+    assert result['distance_m'][-1] > 500.0
+    assert result['dc_power_w'].min() < 0.0 < result['dc_power_w'].max()
+    assert result['soc'][-1] < result['soc'][0]
