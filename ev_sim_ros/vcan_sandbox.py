@@ -33,6 +33,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -179,6 +180,7 @@ def _run(cmd: list[str], what: str, cwd: Path | None = None) -> None:
 
 
 def _apt_download(root: Path, name: str, lines: list[str], packages: tuple[str, ...], dest: Path) -> None:
+    """``apt-get update`` + ``download`` with a private sources list and state, nothing system-wide."""
     state = root / 'apt' / name
     (state / 'lists' / 'partial').mkdir(parents=True, exist_ok=True)
     (state / 'cache' / 'archives' / 'partial').mkdir(parents=True, exist_ok=True)
@@ -193,6 +195,8 @@ def _apt_download(root: Path, name: str, lines: list[str], packages: tuple[str, 
     if os.geteuid() == 0:
         opts += ['-o', 'APT::Sandbox::User=root']
     _run(['apt-get', '-q', *opts, 'update'], f'apt-get update of {name} sources ({lines[0]})')
+    if not any((state / 'lists').glob('*Packages*')):
+        raise SandboxError(f'apt-get update fetched no package list from {lines[0]!r}: is the mirror reachable?')
     dest.mkdir(parents=True, exist_ok=True)
     _run(['apt-get', '-q', *opts, 'download', *packages], f'apt-get download {" ".join(packages)}', cwd=dest)
 
@@ -208,7 +212,8 @@ def _patchelf() -> str:
 def _build_kit(root: Path) -> dict:
     mirror, own = debian_sources(machine_sources(), _host_codename())
     debs = root / 'debs'
-    _apt_download(root, 'uml', [mirror.line(UML_SUITE)], UML_PACKAGES, debs / 'uml')
+    _apt_download(root, 'uml', [mirror.line(UML_SUITE)], tuple(f'{p}/{UML_SUITE}' for p in UML_PACKAGES),
+                  debs / 'uml')
     if own:
         _apt_download(root, 'host', [s.line() for s in own], HOST_PACKAGES, debs / 'host')
     names = sorted(p.name for p in debs.glob('*/*.deb'))
@@ -285,6 +290,19 @@ def _guest_script(kit: UmlKit, argv: list[str], cwd: Path, env: dict[str, str], 
     ])
 
 
+def _raise_exit(signum, _frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """Kill the UML process group (the kernel and its guest processes) started by :func:`run`."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
 def _uml_env() -> dict[str, str]:
     """Environment of the UML process itself: its guest RAM is a file in $TMPDIR, so keep it in RAM.
 
@@ -326,16 +344,19 @@ def run(argv: list[str], *, cwd: str | Path | None = None, env: dict[str, str] |
                'quiet', 'loglevel=0']
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=stdout, stderr=stderr,
                                 env=_uml_env(), start_new_session=True)
+        in_main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _raise_exit) if in_main else None
         try:
             proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+            _kill(proc)
             return 124
-        except KeyboardInterrupt:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        except BaseException:  # Ctrl-C or SIGTERM: never leave the guest running
+            _kill(proc)
             raise
+        finally:
+            if in_main:
+                signal.signal(signal.SIGTERM, previous)
         status = run_dir / 'status'
         if not status.is_file():
             raise SandboxError(f'the UML guest stopped (exit {proc.returncode}) before the command finished')

@@ -160,3 +160,27 @@ def test_cantools_decodes_our_frames_as_documented(codec):
     frame = codec.encode('BMS_Status', pack_sample(NMC_CELLS)).message
     decoded = db.decode_message(frame.arbitration_id, frame.data)
     assert str(decoded['ThermalMode']) == 'cooling' and str(decoded['UnderVoltage']) == 'Active'
+
+
+def test_can_decode_command_reads_a_candump_log(codec, tmp_path, capsys):
+    from ev_sim_ros.cli import main
+
+    sample = pack_sample(LFP_CELLS)
+    log = tmp_path / 'bus.log'
+    with can.Logger(str(log)) as writer:  # the candump -L format
+        for k in range(20):
+            for spec in codec.messages:
+                frame = codec.encode(spec.name, sample, timestamp=1000.0 + 0.1 * k).message
+                frame.channel = 'vcan0'
+                writer.on_message_received(frame)
+    assert log.read_text().splitlines()[0].startswith('(1000.000000) vcan0 ')
+    assert main(['can-decode', str(log), '-o', str(tmp_path / 'bus.csv')]) == 0
+    rows = (tmp_path / 'bus.csv').read_text().splitlines()
+    assert rows[0] == 'timestamp,message,signal,value,unit'
+    assert any(',BMS_PackVI,PackVoltage,' in row and row.endswith(',V') for row in rows)
+    assert 'CRC errors 0' in capsys.readouterr().err
+    lines = log.read_text().splitlines()
+    lines[3] = lines[3][:-2] + ('00' if not lines[3].endswith('00') else '11')  # corrupt one frame
+    log.write_text('\n'.join(lines) + '\n')
+    assert main(['can-decode', str(log), '--summary-only']) == 1
+    assert main(['can-decode', str(tmp_path / 'missing.log')]) == 2

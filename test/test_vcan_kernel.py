@@ -138,3 +138,33 @@ def test_decoded_values_equal_the_published_ones(kernel_run):
                        for p in options), (name, d.cells)
             matched += 1
     assert matched > 1000
+
+
+def test_machine_sources_are_read_from_both_apt_formats(tmp_path):
+    (tmp_path / 'sources.list.d').mkdir()
+    (tmp_path / 'sources.list').write_text('deb [signed-by=/k.gpg] http://mirror.example/debian bookworm main\n'
+                                           '# deb http://old.example/debian buster main\n')
+    (tmp_path / 'sources.list.d' / 'debian.sources').write_text(
+        'Types: deb\nURIs: http://m2.example/debian\nSuites: bookworm bookworm-updates\nComponents: main\n'
+        'Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg\n\n'
+        'Types: deb\nURIs: http://m2.example/debian-security\nSuites: bookworm-security\nComponents: main\n\n'
+        'Types: deb\nURIs: http://third.example/node\nSuites: nodistro\nComponents: main\nEnabled: no\n')
+    sources = vcan_sandbox.machine_sources(tmp_path)
+    assert [(s.uri, s.suite) for s in sources] == [
+        ('http://mirror.example/debian', 'bookworm'), ('http://m2.example/debian', 'bookworm'),
+        ('http://m2.example/debian', 'bookworm-updates'), ('http://m2.example/debian-security', 'bookworm-security')]
+    mirror, own = vcan_sandbox.debian_sources(sources, 'bookworm')
+    assert mirror.line('forky') == 'deb [signed-by=/k.gpg] http://mirror.example/debian forky main'
+    assert len(own) == 4
+    with pytest.raises(vcan_sandbox.SandboxError, match='EV_SIM_UML_MIRROR'):
+        vcan_sandbox.debian_sources(sources, 'noble')
+
+
+def test_guest_script_passes_env_and_cwd_and_reports_status(tmp_path):
+    kit = vcan_sandbox.UmlKit(tmp_path, tmp_path / 'linux.uml', tmp_path / 'modroot', tmp_path / 'bin', '7.2.7')
+    script = vcan_sandbox._guest_script(kit, ['python', '-c', 'print("a b")'], Path('/work/x y'),
+                                        {'ROS_DOMAIN_ID': '101', 'WEIRD': "it's", 'bad-name': '1'}, tmp_path)
+    assert "export ROS_DOMAIN_ID=101" in script and "export WEIRD='it'\"'\"'s'" in script
+    assert 'bad-name' not in script
+    assert "cd '/work/x y' && python -c 'print(\"a b\")'" in script
+    assert f'> {tmp_path}/status' in script and 'ip link add dev vcan0 type vcan' in script
