@@ -23,23 +23,22 @@ from ev_sim_ros.contracts import message_class
 from ev_sim_ros.errors import EvSimError, UserError
 from ev_sim_ros.logs import SCENARIO_RECORD
 from ev_sim_ros.mcap_writer import Rosbag2McapWriter, qos_from_rclpy
+from ev_sim_ros.nodes._shell import declare
 from ev_sim_ros.sampling import PlanRecorder, resolve_plan
 
+# The scenario parameters are the suite's own (same names, defaults and ranges as the subsystem nodes),
+# so the scenario stored in the file is the one the nodes ran.
+SCENARIO = ('vehicle', 'cycle', 'duration_s', 'soh', 'ambient_c', 'soc0', 'seed')
 # name: (default, description, range or None)
 PARAMETERS = {
     'output_dir': ('ev_sim_logs', 'folder for the MCAP files (created if missing)', None),
     'plan': ('paper', "sampling plan(s) of msg_defs/sampling.yaml: 'paper', 'full' or 'paper+full'", None),
     'scenario': ('', "file name prefix; empty -> '<vehicle>_<cycle>'", None),
-    'vehicle': ('', 'scenario: vehicle name (stored in the file)', None),
-    'cycle': ('', 'scenario: driving cycle name (stored in the file)', None),
-    'soh': (1.0, 'scenario: battery state of health, fraction 0..1', (0.0, 1.0)),
-    'ambient_c': (20.0, 'scenario: outside air temperature [degC]', (-60.0, 80.0)),
-    'soc0': (0.9, 'scenario: initial state of charge, fraction 0..1', (0.0, 1.0)),
-    'seed': (0, 'scenario: random seed of the run', (0, 2**31 - 1)),
-    'chunk_size_bytes': (1024 * 1024, 'close an MCAP chunk at this uncompressed size', (4096, 64 * 2**20)),
-    'chunk_span_s': (1.0, 'close a chunk once it spans this much sim time (SIGKILL loss bound) [s]',
+    'chunk_size_bytes': (1024 * 1024, 'close an MCAP chunk at this uncompressed size [bytes]', (4096, 64 * 2**20)),
+    'chunk_span_s': (1.0, 'close a chunk once it spans this much sim (or wall) time: the SIGKILL loss bound [s]',
                      (0.1, 10.0)),
-    'qos_depth': (1000, 'history depth of the reliable subscriptions (no loss at max rate)', (10, 100000)),
+    'subscription_depth': (1000, 'history depth of the reliable subscriptions (no loss at max rate) [1]',
+                           (10, 100000)),
 }
 
 
@@ -71,9 +70,10 @@ class Recorder(Node):
         super().__init__('recorder')
         p = {name: self.declare_parameter(name, spec[0], _descriptor(name)).value
              for name, spec in PARAMETERS.items()}
+        p.update(declare(self, SCENARIO))
         plan = resolve_plan(p['plan'])
         start = datetime.now(UTC)
-        scenario = {k: p[k] for k in ('vehicle', 'cycle', 'soh', 'ambient_c', 'soc0', 'seed')}
+        scenario = {k: p[k] for k in SCENARIO}
         scenario.update(software_version=f'ev_sim_ros {__version__}', plan=plan.name,
                         start_time_utc=start.isoformat(timespec='seconds'))
         folder = Path(p['output_dir']).expanduser()
@@ -87,7 +87,7 @@ class Recorder(Node):
                                         custom_data=scenario)
         self.writer.add_metadata(SCENARIO_RECORD, scenario)
         self.core = PlanRecorder(plan, self.writer, self._offered_qos)
-        qos = QoSProfile(depth=p['qos_depth'], reliability=ReliabilityPolicy.RELIABLE,
+        qos = QoSProfile(depth=p['subscription_depth'], reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         for topic, type_string in self.core.topics.items():
             self.create_subscription(message_class(type_string), topic,
