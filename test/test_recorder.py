@@ -229,3 +229,16 @@ def test_disk_full_gives_one_error_and_keeps_what_was_written(tmp_path):
     assert log.truncated and path.stat().st_size <= limit
     stamps = log.time_ns('battery/state.current')
     assert len(stamps) > 50 and list(stamps) == [k * STEP_NS for k in range(len(stamps))]
+
+
+def test_bringup_records_the_drive(tmp_path):
+    run = subprocess.run([sys.executable, '-m', 'ev_sim_ros.cli', 'bringup', '--rate', 'max', '--duration-s', '20',
+                          '--soh', '0.9', '--out', str(tmp_path), '--no-can'], env=ros_env(),
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    log = logs.load(wait_for_file(tmp_path, timeout=1))
+    assert not log.truncated
+    assert log.scenario['soh'] == '0.9' and log.scenario['duration_s'] == '20.0'
+    assert {name: len(log[name].time_s) for name in logs.PAPER_SIGNALS} == {
+        'speed_mps': 2, 'pack_current_a': 201, 'pack_voltage_v': 201, 'soc': 2, 'pack_temperature_c': 1,
+        'ambient_temperature_c': 1}
