@@ -88,8 +88,8 @@ def plan(args: argparse.Namespace) -> dict[str, list[str]]:
     sim = f'use_sim_time:={str(sim_time).lower()}'
     nodes = {name: command(name, *scenario, sim) for name in SUBSYSTEMS}
     if sim_time:
-        nodes['sim_clock'] = command('sim_clock', f'rate:={rate}',
-                                     'wait_for:=' + ','.join(n for n in observers if n == 'recorder'))
+        waits = [f'wait_for:={n}' for n in observers if n == 'recorder']  # 'wait_for:=' alone: rcl refuses
+        nodes['sim_clock'] = command('sim_clock', f'rate:={rate}', *waits)
     for name in observers:
         extra = [f'output_dir:={args.out}'] if name == 'recorder' else []
         nodes[name] = command(name, *scenario, sim, *extra)

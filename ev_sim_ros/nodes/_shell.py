@@ -317,7 +317,11 @@ def make_executor():
 
 def run_node(name: str, factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy main: init, build the node (bad config -> one line, exit 2), spin until done or a signal."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # rcl refuses the --ros-args: its message is the useful line
+        print(f'{name}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:
