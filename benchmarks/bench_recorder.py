@@ -6,6 +6,8 @@
 2. The recording path alone (PlanRecorder + MCAP writer in one process, CDR messages of an engine
    drive): messages per CPU second, i.e. the recorder's ceiling.
 3. MCAP bytes per simulated hour for the ``paper`` and ``full`` plans (UDDS, e-Golf).
+4. ``ev-sim replay`` of a recorded drive (both plans): achieved time scale at --rate 10 and at
+   --rate 0 (as fast as possible), with no subscriber.
 
 Usage: python benchmarks/bench_recorder.py [--duration-s 300] [--cycle udds]
 """
@@ -120,6 +122,27 @@ def bytes_per_hour(cycle: str) -> dict[str, tuple[float, float]]:
     return out
 
 
+def replay_speed(duration_s: float, domain: int) -> dict[str, tuple[float, float]]:
+    """--rate -> (wall seconds, achieved time scale) replaying ``duration_s`` of UDDS (paper+full)."""
+    from ev_sim_ros.engine import Scenario
+    from ev_sim_ros.engine_log import write_engine_log
+    from ev_sim_ros.model.cycle import load_cycle
+    from ev_sim_ros.model.params import load_vehicle
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / 'drive.mcap'
+        scenario = Scenario(vehicle=load_vehicle('vw_egolf'), cycle=load_cycle('udds').head(duration_s))
+        write_engine_log(scenario, path, plan='paper+full')
+        for rate in ('10', '0'):
+            t0 = time.monotonic()
+            subprocess.run([sys.executable, '-m', 'ev_sim_ros.cli', 'replay', str(path), '--rate', rate],
+                           env=env_for(domain), check=True, capture_output=True, timeout=3600)
+            wall = time.monotonic() - t0 - 1.0  # minus the 1 s the player lingers for delivery
+            out[rate] = (wall, duration_s / wall)
+    return out
+
+
 def main() -> int:
     """Run the three benchmarks and print their figures."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -149,6 +172,9 @@ def main() -> int:
     sizes = bytes_per_hour(args.cycle)
     for plan, (mib_h, dur) in sizes.items():
         print(f'   {plan:10s} {mib_h:8.2f} MiB/h  ({mib_h / sizes["paper"][0]:.1f}x paper; {args.cycle} {dur:.0f} s)')
+    print(f'4. ev-sim replay of {args.duration_s:g} s (paper+full, 15 topics + /clock), no subscriber')
+    for rate, (wall, scale) in replay_speed(args.duration_s, args.domain + 2).items():
+        print(f'   --rate {rate:3s} {wall:6.2f} s wall (start-up included) = {scale:.1f}x real time')
     return 0
 
 

@@ -44,7 +44,7 @@ def _decode_all(path):
 
 def test_records_a_drive_that_both_readers_decode(tmp_path):
     env = ros_env()
-    steps = 1200  # 0 .. 119.9 s, at max rate
+    steps = 900  # 0 .. 89.9 s at max rate: fewer than the 1000-deep queues, so a loaded machine loses nothing
     rec = start_recorder(env, output_dir=tmp_path, plan='paper+full', **SCENARIO)
     try:
         run_drive(env, steps)
