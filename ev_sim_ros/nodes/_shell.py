@@ -18,7 +18,9 @@ A malformed or out-of-range input is logged once per kind and ignored.
 from __future__ import annotations
 
 import math
+import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -38,6 +40,7 @@ from ev_sim_ros.messages import InputError, period_ns, step_of
 LOCKSTEP_NODES = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
 ACK_TIMEOUT_S = 0.5          # lockstep end: wait this long at most for subscribers to acknowledge
 END_TIMEOUT_S = 10.0         # lockstep end: leave even if sim_clock is still there after this long
+EXIT_GRACE_S = 3.0           # lockstep end: hard exit if the executor has not returned by then
 
 # name: (default, description with unit, (min, max) or None)
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
@@ -257,22 +260,26 @@ class SubsystemNode(Node):
                 return
 
     def _finish(self) -> None:
-        """Last step published: stay until sim_clock has seen the whole suite finish and left."""
+        """Last step published: leave once sim_clock has seen the whole suite finish and gone."""
         self.get_logger().info(f'cycle done: published steps 0..{self.k - 1}')
-        self._done_at = time.monotonic()
-        self._clock_name = topic_contract().topic('/clock').name
-        self.create_timer(0.02, self._on_done_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        threading.Thread(target=self._leave, daemon=True).start()
 
-    def _on_done_timer(self) -> None:
-        if self.finished:
-            return
-        if self.count_publishers(self._clock_name) and time.monotonic() - self._done_at < END_TIMEOUT_S:
-            return
+    def _leave(self) -> None:
+        """Runs in its own thread, so that the end never depends on the executor's timers."""
         from rclpy.duration import Duration
 
+        clock = topic_contract().topic('/clock').name
+        deadline = time.monotonic() + END_TIMEOUT_S
+        while self.count_publishers(clock) and time.monotonic() < deadline:
+            time.sleep(0.02)
         for pub in self._pubs.values():  # observers (recorder) have everything before the process ends
             pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
-        self.finished = True
+        self.finished = True  # the main loop sees it within one spin_once timeout
+        time.sleep(EXIT_GRACE_S)
+        # still here: the executor did not return (seen once with the experimental EventsExecutor)
+        sys.stderr.write(f'[{self.get_name()}] executor did not return at the end: exiting\n')
+        sys.stderr.flush()
+        os._exit(self.exit_code)
 
     # real time
     def _on_timer(self) -> None:
@@ -308,6 +315,8 @@ def make_executor():
     try:
         from rclpy.experimental import EventsExecutor
 
+        if os.environ.get('EV_SIM_EXECUTOR') == 'single':
+            raise ImportError
         return EventsExecutor()
     except ImportError:
         from rclpy.executors import SingleThreadedExecutor
