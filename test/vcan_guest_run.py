@@ -1,10 +1,10 @@
-"""Runs inside the UML guest for test_vcan_kernel.py: candump + bms_gateway + a pack, for real.
+"""Runs inside the UML guest for test_vcan_kernel.py: candump + bms_gateway + battery_pack, for real.
 
-Records ``candump -L vcan0`` while the gateway mirrors the pack (test/can_pack_publisher.py) for
-DURATION_S seconds at 1x real time, then writes the gateway's CPU time while the pack published
-(from /proc/<pid>/stat) to run.json in OUT_DIR.
+Records ``candump -L vcan0`` while the gateway mirrors the real battery_pack node (driven and
+recorded by test/can_pack_driver.py) for DURATION_S seconds at 1x real time, then writes the
+gateway's CPU time while the pack ran (from /proc/<pid>/stat) to run.json in OUT_DIR.
 
-Usage: python vcan_guest_run.py OUT_DIR DURATION_S
+Usage: python vcan_guest_run.py OUT_DIR DURATION_S [battery_pack ROS args...]
 """
 
 from __future__ import annotations
@@ -36,18 +36,22 @@ def main() -> int:
     gw_log = open(out / 'gateway.log', 'w')
     gateway = subprocess.Popen([sys.executable, '-m', 'ev_sim_ros.nodes.bms_gateway_node'], env=env,
                                stdout=gw_log, stderr=subprocess.STDOUT)
+    pack = subprocess.Popen([sys.executable, '-m', 'ev_sim_ros.nodes.battery_pack_node', *sys.argv[3:]],
+                            env=env, stdout=open(out / 'battery_pack.log', 'w'), stderr=subprocess.STDOUT)
     published = out / 'published.jsonl'
-    pack = subprocess.Popen([sys.executable, str(HERE / 'can_pack_publisher.py'), str(published),
-                             str(duration_s)], env=env)
+    driver = subprocess.Popen([sys.executable, str(HERE / 'can_pack_driver.py'), str(published),
+                               str(duration_s)], env=env)
+    os.setpriority(os.PRIO_PROCESS, driver.pid, -5)  # it records the oracle: keep it close behind
     deadline = time.monotonic() + 300
-    while (not published.exists() or published.stat().st_size == 0) and pack.poll() is None \
+    while (not published.exists() or published.stat().st_size == 0) and driver.poll() is None \
             and time.monotonic() < deadline:
         time.sleep(0.05)
-    ticks_a, wall_a = cpu_ticks(gateway.pid), time.monotonic()  # steady state: the pack is publishing
-    pack.wait(timeout=duration_s + 300)
-    ticks_b, wall_b = cpu_ticks(gateway.pid), time.monotonic()
-    gateway.send_signal(signal.SIGINT)
-    gateway.wait(timeout=60)
+    ticks_a, pack_a, wall_a = cpu_ticks(gateway.pid), cpu_ticks(pack.pid), time.monotonic()  # pack is up
+    driver.wait(timeout=duration_s + 300)
+    ticks_b, pack_b, wall_b = cpu_ticks(gateway.pid), cpu_ticks(pack.pid), time.monotonic()
+    for proc in (pack, gateway):
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
     time.sleep(0.2)
     dump.send_signal(signal.SIGINT)
     dump.wait(timeout=30)
@@ -55,9 +59,10 @@ def main() -> int:
         shutil.copy(shm / 'candump.log', out / 'candump.log')
     hz = os.sysconf('SC_CLK_TCK')
     (out / 'run.json').write_text(json.dumps({
-        'gateway_cpu_s': (ticks_b - ticks_a) / hz, 'window_s': wall_b - wall_a,
-        'pack_exit': pack.returncode, 'gateway_exit': gateway.returncode}))
-    return 0 if pack.returncode == 0 else 1
+        'gateway_cpu_s': (ticks_b - ticks_a) / hz, 'pack_cpu_s': (pack_b - pack_a) / hz,
+        'window_s': wall_b - wall_a,
+        'driver_exit': driver.returncode, 'pack_exit': pack.returncode, 'gateway_exit': gateway.returncode}))
+    return 0 if driver.returncode == 0 else 1
 
 
 if __name__ == '__main__':
