@@ -18,7 +18,7 @@ see docs/can.md):
    exit status to a file on the host filesystem and halts. UML's own exit status does not carry it.
 
 The cache lives in ``$EV_SIM_UML_CACHE`` or ``${XDG_CACHE_HOME:-~/.cache}/ev_sim_ros/uml``; the first
-run downloads about 40 MB, later runs reuse it.
+run downloads about 40 MB (about 200 MB unpacked), later runs reuse it.
 """
 
 from __future__ import annotations
@@ -220,6 +220,7 @@ def _build_kit(root: Path) -> dict:
     for deb in sorted(debs.glob('*/*.deb')):
         _run(['dpkg-deb', '-x', str(deb), str(root / deb.parent.name)], f'dpkg-deb -x {deb.name}')
     shutil.rmtree(debs)
+    shutil.rmtree(root / 'apt')  # the package lists are only needed for the download
     uml, libdir = root / 'uml', root / 'uml' / 'usr' / 'lib' / 'x86_64-linux-gnu'
     linux = root / 'linux.uml'
     shutil.copy2(uml / 'usr' / 'bin' / 'linux.uml', linux)
