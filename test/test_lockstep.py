@@ -19,8 +19,9 @@ from ev_sim_ros.messages import driver_status_from_msg, stamp_ns, status_values
 from ev_sim_ros.model.cycle import load_cycle
 from ev_sim_ros.model.params import load_vehicle
 
-DURATION_S = 120.0
-SCENARIO = {'vehicle': 'vw_egolf', 'cycle': 'udds', 'soh': 0.9, 'ambient_c': 5.0, 'soc0': 0.7, 'seed': 3}
+# the issue's 120 s of UDDS on the e-Golf (PMSM, NMC), and a shorter drive of the LFP car (DC chopper)
+RUNS = {'vw_egolf': 120.0, 'iium_lfp': 60.0}
+SCENARIO = {'cycle': 'udds', 'soh': 0.9, 'ambient_c': 5.0, 'soc0': 0.7, 'seed': 3}
 F32 = np.float32
 
 
@@ -54,15 +55,16 @@ FIELDS = {
 }
 
 
-@pytest.fixture(scope='module')
-def lockstep_run(tmp_path_factory):
-    """Run the suite once in lockstep; collect every message; return (collector, processes, result)."""
+@pytest.fixture(scope='module', params=sorted(RUNS, reverse=True))
+def lockstep_run(request, tmp_path_factory):
+    """Run the suite once in lockstep; collect every message; return (messages, codes, processes, result)."""
+    vehicle, duration_s = request.param, RUNS[request.param]
     contract = topic_contract()
-    domain = domain_id(0)
+    domain = domain_id(sorted(RUNS).index(vehicle))
     log_dir = tmp_path_factory.mktemp('lockstep')
     topics = {t.name: t.type for t in contract.topics.values() if t.publisher in SUBSYSTEMS}
     collector = Collector(domain, topics, name='lockstep_collector')
-    params = {**SCENARIO, 'duration_s': DURATION_S, 'use_sim_time': True}
+    params = {**SCENARIO, 'vehicle': vehicle, 'duration_s': duration_s, 'use_sim_time': True}
     procs = [NodeProcess(n, domain, log_dir, params) for n in SUBSYSTEMS]
     try:
         assert collector.wait_for_publishers(120.0), 'the nodes never came up'
@@ -76,7 +78,7 @@ def lockstep_run(tmp_path_factory):
         for p in procs:
             p.stop()
         collector.close()
-    scenario = Scenario(vehicle=load_vehicle(SCENARIO['vehicle']), cycle=load_cycle('udds').head(DURATION_S),
+    scenario = Scenario(vehicle=load_vehicle(vehicle), cycle=load_cycle('udds').head(duration_s),
                         soh=SCENARIO['soh'], ambient_c=SCENARIO['ambient_c'], soc0=SCENARIO['soc0'],
                         seed=SCENARIO['seed'])
     result = Engine(scenario).run()
@@ -86,17 +88,17 @@ def lockstep_run(tmp_path_factory):
 
 @pytest.mark.ros
 def test_every_process_ends_by_itself_with_status_0(lockstep_run):
-    _msgs, codes, procs, _result = lockstep_run
+    _msgs, codes, procs, result = lockstep_run
     logs = {p.name: p.output()[-2000:] for p in procs}
     assert codes == dict.fromkeys([*SUBSYSTEMS, 'sim_clock'], 0), logs
-    assert 'cycle end at step 1200' in logs['sim_clock']
+    assert f'cycle end at step {len(result["time_s"]) - 1}' in logs['sim_clock']
 
 
 @pytest.mark.ros
 def test_every_step_published_once_with_its_stamp(lockstep_run):
     msgs, _codes, _procs, result = lockstep_run
     n = len(result['time_s'])
-    assert n == 1201
+    assert n == round(result.scenario.cycle.duration_s / 0.1) + 1 and n in (601, 1201)
     for key, received in msgs.items():
         if key == 'driver/status':
             steps = [driver_status_from_msg(m)[0] for m in received]
@@ -133,13 +135,13 @@ def test_cell_arrays_equal_the_engine(lockstep_run):
     n = len(received)
     np.testing.assert_array_equal(volts, result.cells['cell_voltage_v'].reshape(n, -1))
     np.testing.assert_array_equal(temps, result.cells['cell_temp_c'].reshape(n, -1))
-    assert volts.shape[1] == 264
+    assert volts.shape[1] == result.scenario.vehicle.n_cells
 
 
 @pytest.mark.ros
 def test_the_drive_is_not_trivial(lockstep_run):
     """The comparison covers a real drive: the car moves, regenerates and the pack discharges."""
     _msgs, _codes, _procs, result = lockstep_run
-    assert result['distance_m'][-1] > 500.0
+    assert result['distance_m'][-1] > 200.0
     assert result['dc_power_w'].min() < 0.0 < result['dc_power_w'].max()
     assert result['soc'][-1] < result['soc'][0]
