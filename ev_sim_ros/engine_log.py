@@ -1,9 +1,10 @@
 """Record an in-process engine drive straight to MCAP, as the node suite plus the recorder would.
 
 Each step's outputs are encoded into the suite's messages (:mod:`ev_sim_ros.messages`, the same
-encoders the nodes use), stamped k * step, serialized to CDR and fed to the recorder's
-:class:`~ev_sim_ros.sampling.PlanRecorder` with a /clock message. No DDS is involved, so this is
-how tests and examples get a realistic log in seconds, and how the MCAP size figures are measured.
+encoders the nodes use), stamped k * step, serialized to CDR (cut to the length DDS would carry)
+and fed to the recorder's :class:`~ev_sim_ros.sampling.PlanRecorder` with a /clock message. No DDS
+is involved, so this is how tests and examples get a realistic log in seconds, and how the MCAP
+size figures are measured.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 from ev_sim_ros.contracts import topic_contract
 from ev_sim_ros.logs import SCENARIO_RECORD
-from ev_sim_ros.mcap_writer import Rosbag2McapWriter, WriterStats
+from ev_sim_ros.mcap_writer import Rosbag2McapWriter, WriterStats, exact_cdr
 from ev_sim_ros.sampling import NS_PER_S, PlanRecorder, resolve_plan
 
 
@@ -52,8 +53,8 @@ def write_engine_log(scenario: Any, path: str | os.PathLike, plan: str = 'paper'
     with Rosbag2McapWriter(Path(path), custom_data=metadata) as writer:
         writer.add_metadata(SCENARIO_RECORD, metadata)
         recorder = PlanRecorder(sampling, writer)
-        wanted = set(recorder.topics)
+        types = recorder.topics
         for topic, msg in drive_messages(scenario):
-            if topic in wanted:
-                recorder.on_message(topic, serialize_message(msg))
+            if topic in types:
+                recorder.on_message(topic, exact_cdr(types[topic], serialize_message(msg)))
     return writer.stats

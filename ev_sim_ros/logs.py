@@ -72,30 +72,35 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapCont
     :raises UserError: the file is missing or is not MCAP.
     """
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
     path = Path(path)
     wanted = set(topics) if topics is not None else None
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    rows: list[RawMessage] = []
+    complete = False
+
+    def take(channel_id: int, log_time: int, publish_time: int, data: bytes) -> None:
+        channel = channels[channel_id]
+        if wanted is None or channel.topic in wanted:
+            schema = schemas.get(channel.schema_id)
+            rows.append(RawMessage(channel.topic, schema.name if schema else '', log_time, publish_time, data,
+                                   channel.metadata))
+
     try:
         with open(path, 'rb') as f:
             if f.read(len(_MAGIC)) != _MAGIC:
                 raise UserError(f'{path} is not an MCAP file')
             f.seek(0)
-            schemas: dict[int, Any] = {}
-            channels: dict[int, Any] = {}
-            metadata: dict[str, dict[str, str]] = {}
-            rows: list[RawMessage] = []
-            complete = False
             try:
-                for record in StreamReader(f, validate_crcs=True).records:
-                    if isinstance(record, Message):
-                        channel = channels[record.channel_id]
-                        if wanted is None or channel.topic in wanted:
-                            schema = schemas.get(channel.schema_id)
-                            rows.append(RawMessage(channel.topic, schema.name if schema else '',
-                                                   record.log_time, record.publish_time, record.data,
-                                                   channel.metadata))
+                for record in StreamReader(f, emit_chunks=True).records:
+                    if isinstance(record, Chunk):
+                        _walk_chunk(record, take, channels, schemas)
+                    elif isinstance(record, Message):
+                        take(record.channel_id, record.log_time, record.publish_time, record.data)
                     elif isinstance(record, Channel):
                         channels[record.id] = record
                     elif isinstance(record, Schema):
@@ -116,6 +121,50 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapCont
     return McapContents(rows, by_type, metadata, not complete, kinds)
 
 
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x03, 0x04, 0x05
+_MESSAGE_HEAD = struct.Struct('<HIQQ')
+
+
+def _walk_chunk(chunk: Any, take, channels: dict, schemas: dict) -> None:
+    """Decompress one chunk (CRC checked) and hand its messages to ``take``; faster than mcap's records."""
+    import io
+    import zlib
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Schema
+
+    if chunk.compression == 'zstd':
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == 'lz4':
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == '':
+        data = chunk.data
+    else:
+        raise McapError(f'unsupported chunk compression {chunk.compression!r}')
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise McapError('chunk CRC mismatch')
+    view, pos, end = memoryview(data), 0, len(data)
+    while pos + 9 <= end:
+        op = data[pos]
+        length = int.from_bytes(view[pos + 1:pos + 9], 'little')
+        body = pos + 9
+        pos = body + length
+        if op == _OP_MESSAGE:
+            channel_id, _seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(view, body)
+            take(channel_id, log_time, publish_time, bytes(view[body + 22:pos]))
+        elif op == _OP_CHANNEL:
+            channel = Channel.read(ReadDataStream(io.BytesIO(view[body:pos])))
+            channels[channel.id] = channel
+        elif op == _OP_SCHEMA:
+            schema = Schema.read(ReadDataStream(io.BytesIO(view[body:pos])))
+            schemas[schema.id] = schema
+
+
 @cache
 def _paper_channels() -> dict[str, Any]:
     from ev_sim_ros.sampling import load_plans
@@ -134,14 +183,31 @@ def _numeric(value: Any) -> bool:
     return isinstance(value, (bool, int, float, np.integer, np.floating))
 
 
+def _kind(msg: Any) -> str:
+    """Short type name of a decoded message (rosbags and mcap_ros2 objects alike)."""
+    full = getattr(msg, '__msgtype__', None)
+    return full.rsplit('/', 1)[-1] if full else type(msg).__name__
+
+
+def _fields(msg: Any) -> list[str]:
+    fields = getattr(msg, '__dataclass_fields__', None)
+    return list(fields) if fields is not None else list(getattr(msg, '__slots__', None) or [])
+
+
+def _numeric_array(value: Any) -> np.ndarray | None:
+    if isinstance(value, np.ndarray):
+        return value.astype(float) if value.dtype.kind in 'biuf' else None
+    if isinstance(value, (list, tuple, bytes)) and all(_numeric(v) for v in value):
+        return np.asarray(list(value), dtype=float)
+    return None
+
+
 def flatten(msg: Any, prefix: str) -> Iterator[tuple[str, Any]]:
     """(name, value) for every numeric field of a decoded message (see the module docstring)."""
-    slots = getattr(msg, '__slots__', None) or []
-    kind = type(msg).__name__
+    kind = _kind(msg)
     if kind == 'JointState':
         for attr in ('position', 'velocity', 'effort'):
-            values = list(getattr(msg, attr))
-            for name, value in zip(msg.name, values, strict=False):
+            for name, value in zip(msg.name, list(getattr(msg, attr)), strict=False):
                 yield f'{prefix}.{attr}.{name}', float(value)
         return
     if kind == 'DiagnosticStatus':
@@ -156,19 +222,46 @@ def flatten(msg: Any, prefix: str) -> Iterator[tuple[str, Any]]:
         for status in msg.status:
             yield from flatten(status, f'{prefix}.{status.name}')
         return
-    for name in slots:
+    for name in _fields(msg):
         if name == 'header':
             continue
         value = getattr(msg, name)
         key = f'{prefix}.{name}'
         if _numeric(value):
             yield key, float(value)
-        elif type(value).__name__ == 'Time':
+        elif _kind(value) == 'Time':
             yield key, (value.sec * 1_000_000_000 + value.nanosec) / 1e9  # as time_s
-        elif isinstance(value, (list, tuple, np.ndarray, bytes)) and all(_numeric(v) for v in value):
-            yield key, np.asarray(list(value), dtype=float)
-        elif hasattr(value, '__slots__'):
+        elif (array := _numeric_array(value)) is not None:
+            yield key, array
+        elif _fields(value):
             yield from flatten(value, key)
+
+
+def _leaf_getters(msg: Any, path: str = '') -> Iterator[tuple[str, str, Any]]:
+    """(relative name, attribute path, converter) of every numeric leaf, as :func:`flatten` names them."""
+    for name in _fields(msg):
+        if name == 'header' and not path:
+            continue
+        value = getattr(msg, name)
+        dotted = f'{path}{name}'
+        if _numeric(value):
+            yield dotted, dotted, float
+        elif _kind(value) == 'Time':
+            yield dotted, dotted, lambda t: (t.sec * 1_000_000_000 + t.nanosec) / 1e9
+        elif _numeric_array(value) is not None:
+            yield dotted, dotted, lambda v: np.asarray(v, dtype=float)
+        elif _fields(value):
+            yield from _leaf_getters(value, dotted + '.')
+
+
+def extractor(sample: Any, prefix: str):
+    """A fast :func:`flatten` for messages shaped like ``sample`` (fixed fields: one getter each)."""
+    import operator
+
+    if _kind(sample) in ('JointState', 'DiagnosticStatus', 'DiagnosticArray'):  # names vary per message
+        return lambda msg: list(flatten(msg, prefix))
+    getters = [(f'{prefix}.{name}', operator.attrgetter(path), conv) for name, path, conv in _leaf_getters(sample)]
+    return lambda msg: [(key, conv(get(msg))) for key, get, conv in getters]
 
 
 def _level(level: Any) -> float:
@@ -245,24 +338,24 @@ def load(path: str | Path, topics: Iterable[str] | None = None) -> Log:
 
     :raises UserError: the file cannot be read.
     """
-    from mcap_ros2.decoder import DecoderFactory
-
     path = Path(path)
-    contents = read_mcap(path, topics)
-    factory = DecoderFactory()
+    return _decode(path, read_mcap(path, topics))
+
+
+def _decode(path: Path, contents: McapContents) -> Log:
+    decoder_for = _decoders(contents.schemas)
     decoders: dict[str, Any] = {}
+    extractors: dict[str, Any] = {}
     paper, keys = _paper_channels(), _topic_keys()
     times: dict[str, list[int]] = {}
     values: dict[str, list[Any]] = {}
     units: dict[str, str] = {}
     for msg in contents.messages:
-        decode = decoders.get(msg.type)
+        if msg.type not in decoders:
+            decoders[msg.type] = decoder_for(msg.type)
+        decode = decoders[msg.type]
         if decode is None:
-            schema = contents.schemas.get(msg.type)
-            decode = factory.decoder_for('cdr', schema) if schema is not None else None
-            if decode is None:
-                continue
-            decoders[msg.type] = decode
+            continue
         decoded = decode(msg.data)
         sig = paper.get(msg.topic)
         if sig is not None:
@@ -271,11 +364,46 @@ def load(path: str | Path, topics: Iterable[str] | None = None) -> Log:
             pairs = [(sig.name, float(get_field(decoded, sig.target)))]
             units[sig.name] = sig.unit
         else:
-            pairs = flatten(decoded, keys.get(msg.topic, msg.topic))
+            extract = extractors.get(msg.topic)
+            if extract is None:
+                extract = extractors[msg.topic] = extractor(decoded, keys.get(msg.topic, msg.topic))
+            pairs = extract(decoded)
         for name, value in pairs:
             times.setdefault(name, []).append(msg.log_time_ns)
             values.setdefault(name, []).append(value)
     return Log(path, times, values, units, contents.metadata, contents.truncated)
+
+
+def _decoders(schemas: dict[str, Any]):
+    """Return a function: ROS type -> CDR decoder, or None if the file has no schema for it.
+
+    rosbags' generated deserializers (numpy arrays, fast) when installed, else mcap_ros2's
+    pure-Python dynamic decoder; both work from the schema text in the file, no ROS needed.
+    """
+    from mcap_ros2.decoder import DecoderFactory
+
+    factory = DecoderFactory()
+    store = None
+    try:
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        store = get_typestore(Stores.EMPTY)
+    except ImportError:
+        pass
+
+    def decoder_for(type_name: str):
+        schema = schemas.get(type_name)
+        if schema is None:
+            return None
+        if store is not None and schema.encoding == 'ros2msg':
+            try:
+                store.register(get_types_from_msg(schema.data.decode(), type_name))
+                return lambda data: store.deserialize_cdr(data, type_name)
+            except Exception:  # noqa: BLE001 - any schema rosbags cannot take goes to mcap_ros2
+                pass
+        return factory.decoder_for('cdr', schema)
+
+    return decoder_for
 
 
 # Where each paper signal is found among topics recorded unchanged (the full plan).
@@ -291,9 +419,15 @@ def load_signals(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     Keys: ``speed_mps``, ``pack_current_a``, ``pack_voltage_v``, ``soc`` (0..1),
     ``pack_temperature_c``, ``ambient_temperature_c`` — those present in the file. They come from
     the ``paper`` channels (Table I sampling) when recorded, otherwise from the full-plan source
-    fields at their native 10 Hz.
+    fields at their native 10 Hz. Only the topics these need are decoded.
     """
-    log = load(path)
+    path = Path(path)
+    contents = read_mcap(path)
+    paper = {s.name: s.channel for s in _paper_channels().values()}
+    sources = {s.name: s.source.name for s in _paper_channels().values()}
+    needed = {paper[n] if paper[n] in contents.topics else sources[n] for n in PAPER_SIGNALS}
+    contents.messages = [m for m in contents.messages if m.topic in needed]
+    log = _decode(path, contents)
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, source in _paper_sources().items():
         if name in log:

@@ -130,6 +130,51 @@ def type_hash(type_string: str) -> str:
     return next((h['hash_string'] for h in hashes if h['type_name'] == full), '')
 
 
+# --- CDR as DDS delivers it ------------------------------------------------------------------
+
+_WIDE = ('double', 'int64', 'uint64', 'long double')
+
+
+@cache
+def _has_wide_sequence(type_string: str) -> bool:
+    from ev_sim_ros.contracts import message_class
+
+    for field_type in message_class(type_string).get_fields_and_field_types().values():
+        inner = field_type[len('sequence<'):-1].split(',')[0] if field_type.startswith('sequence<') else None
+        if inner in _WIDE:
+            return True
+        nested = inner or field_type.split('[')[0]
+        if '/' in nested and _has_wide_sequence(nested.replace('/', '/msg/', 1)):
+            return True
+    return False
+
+
+@cache
+def _typestore(type_string: str):
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(message_definition(type_string), type_string))
+    return store
+
+
+def exact_cdr(type_string: str, data: bytes) -> bytes:
+    """``data`` from ``rclpy.serialization.serialize_message`` cut to the bytes DDS would carry.
+
+    ``rmw_serialize`` sizes its buffer by the estimate, which counts alignment for *empty*
+    sequences of 8-byte numbers (e.g. JointState.velocity) that the encoder never writes; the
+    extra bytes at the end are uninitialized, and strict readers (rosbags) refuse them. Messages
+    taken from DDS (the recorder's raw subscriptions) already have the exact length.
+    """
+    if not _has_wide_sequence(type_string):
+        return data
+    store = _typestore(type_string)
+    msgdef = store.get_msgdef(type_string)
+    decode = msgdef.deserialize_cdr_le if data[1] == 1 else msgdef.deserialize_cdr_be
+    _msg, end = decode(data[4:], 0, msgdef.cls, store)
+    return data[:4 + end + (-end % 4)]
+
+
 # --- QoS profiles in rosbag2's v9 string form -------------------------------------------------
 
 QOS_KEYS = ('history', 'depth', 'reliability', 'durability', 'deadline', 'lifespan', 'liveliness',

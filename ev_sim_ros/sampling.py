@@ -219,9 +219,10 @@ class PlanRecorder:
                  offered_qos: Callable[[str], list[dict] | None] | None = None):
         from rclpy.serialization import deserialize_message, serialize_message
 
-        from ev_sim_ros.mcap_writer import qos_profile
+        from ev_sim_ros.mcap_writer import exact_cdr, qos_profile
 
-        self._deserialize, self._serialize = deserialize_message, serialize_message
+        self._deserialize = deserialize_message
+        self._serialize = lambda msg, type_string: exact_cdr(type_string, serialize_message(msg))
         self.plan, self.writer = plan, writer
         self._offered_qos = offered_qos or (lambda _name: None)
         contract = topic_contract()
@@ -274,5 +275,5 @@ class PlanRecorder:
         out.header.stamp.sec, out.header.stamp.nanosec = divmod(instant_ns, NS_PER_S)
         out.header.frame_id = source.header.frame_id
         set_field(out, sig.target, float(get_field(source, sig.field)))
-        self.writer.write(sig.channel, self._serialize(out), instant_ns)
+        self.writer.write(sig.channel, self._serialize(out, sig.type), instant_ns)
         self.samples_written += 1

@@ -86,3 +86,20 @@ def test_downstream_example_passes():
                          timeout=600, cwd=ROOT)
     assert run.returncode == 0, run.stdout + run.stderr
     assert '2 passed' in run.stdout
+
+
+def test_both_readers_decode_every_message_of_an_engine_drive(both_plans):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    with open(both_plans, 'rb') as f:
+        n_mcap = sum(1 for _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
+    store = get_typestore(Stores.EMPTY)
+    with Reader(both_plans) as bag:
+        for conn in bag.connections:
+            store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        n_rosbags = sum(1 for c, _t, raw in bag.messages() if store.deserialize_cdr(raw, c.msgtype) is not None)
+        expected = bag.message_count
+    assert n_mcap == n_rosbags == expected == len(logs.read_mcap(both_plans).messages)

@@ -261,3 +261,18 @@ def test_metadata_yaml_is_what_yaml_cpp_dumps(tmp_path):
         file.write_text(text)
         out = subprocess.run([str(exe), str(file)], capture_output=True, text=True, check=True).stdout
         assert out == text
+
+
+def test_exact_cdr_drops_the_estimate_padding_of_empty_wide_sequences():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    msg = JointState(name=['accelerator_pedal', 'brake_pedal'], position=[0.0, 0.3])
+    msg.header.frame_id = 'base_link'
+    estimate = serialize_message(msg)
+    exact = mw.exact_cdr('sensor_msgs/msg/JointState', estimate)
+    # encapsulation 4 + stamp 8 + frame 16 + names 4+24+16 + position 4+16 + two empty counts 8 = 100 bytes
+    assert (len(estimate), len(exact)) == (108, 100)
+    assert deserialize_message(exact, JointState) == msg
+    battery = serialize_message(_battery(3))
+    assert mw.exact_cdr('sensor_msgs/msg/BatteryState', battery) is battery
