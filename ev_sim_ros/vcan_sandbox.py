@@ -291,6 +291,13 @@ def _guest_script(kit: UmlKit, argv: list[str], cwd: Path, env: dict[str, str], 
     ])
 
 
+def _set_nice(nice: int) -> None:
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError:
+        pass
+
+
 def _raise_exit(signum, _frame) -> None:
     raise SystemExit(128 + signum)
 
@@ -316,7 +323,8 @@ def _uml_env() -> dict[str, str]:
 
 
 def run(argv: list[str], *, cwd: str | Path | None = None, env: dict[str, str] | None = None,
-        timeout_s: float | None = None, mem: str = '2G', stdout=None, stderr=None, log=None) -> int:
+        timeout_s: float | None = None, mem: str = '2G', stdout=None, stderr=None, log=None,
+        nice: int | None = None) -> int:
     """Boot UML, run ``argv`` inside with ``vcan0`` up, and return the command's exit status.
 
     :param argv: the command; it runs with ``env`` (default: this process's environment, plus
@@ -324,6 +332,9 @@ def run(argv: list[str], *, cwd: str | Path | None = None, env: dict[str, str] |
         with ``$PATH`` extended by candump/cansend/canplayer/cangen.
     :param timeout_s: kill the guest after this many seconds; returns 124 then.
     :param stdout: file for the command's standard output (default: this process's), stderr likewise.
+    :param nice: niceness of the UML process and so of every guest process (negative needs root;
+        ignored when not allowed). Timing measurements use it to keep the guest's one CPU on time
+        on a busy host.
     :raises SandboxError: when the kit cannot be prepared or the guest dies before writing a status.
     """
     if not argv:
@@ -344,7 +355,8 @@ def run(argv: list[str], *, cwd: str | Path | None = None, env: dict[str, str] |
                f'init={script}', 'con=null', 'con0=fd:0,fd:1', 'con1=null,fd:2', f'uml_dir={run_dir}',
                'quiet', 'loglevel=0']
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=stdout, stderr=stderr,
-                                env=_uml_env(), start_new_session=True)
+                                env=_uml_env(), start_new_session=True,
+                                preexec_fn=None if nice is None else lambda: _set_nice(nice))
         in_main = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGTERM, _raise_exit) if in_main else None
         try:
