@@ -266,3 +266,52 @@ def test_node_on_virtual_bus():
     finally:
         rclpy.try_shutdown()
     assert seen == set(codec.specs)
+
+
+def test_node_under_sim_time_follows_the_clock():
+    """With use_sim_time the frames follow /clock: 100 ms of sim time -> one BMS_PackVI, whatever the wall."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+
+    from ev_sim_ros.contracts import topic_contract
+    from ev_sim_ros.nodes.bms_gateway_node import BmsGatewayNode
+
+    codec = CanCodec()
+    contract = topic_contract()
+    rclpy.init()
+    try:
+        node = BmsGatewayNode(parameter_overrides=[
+            rclpy.parameter.Parameter('interface', value='virtual'),
+            rclpy.parameter.Parameter('channel', value='gw-sim-test'),
+            rclpy.parameter.Parameter('use_sim_time', value=True)])
+        sim = rclpy.create_node('fake_sim')
+        clock_pub = sim.create_publisher(Clock, contract.topic('/clock').name, 10)
+        state_pub = sim.create_publisher(BatteryState, contract.topic('battery/state').name, 10)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.add_node(sim)
+        ids = {codec.specs[n].frame_id: n for n in ('BMS_PackVI', 'BMS_CellVoltages', 'BMS_SOC')}
+        counts = dict.fromkeys(ids.values(), 0)
+        with can.Bus(interface='virtual', channel='gw-sim-test') as rx:
+            t0 = time.monotonic()
+            while node.count_subscribers(contract.topic('/clock').name) < 1 and time.monotonic() - t0 < 30:
+                executor.spin_once(timeout_sec=0.05)
+            step = 0
+            while step < 60 and time.monotonic() - t0 < 120:
+                state_pub.publish(battery_state())
+                step += 1
+                clock_pub.publish(Clock(clock=rclpy.time.Time(nanoseconds=(100 + step) * 100_000_000).to_msg()))
+                for _ in range(5):
+                    executor.spin_once(timeout_sec=0.02)
+                for m in drain(rx):
+                    if m.arbitration_id in ids:
+                        counts[ids[m.arbitration_id]] += 1
+        node.destroy_node()
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    # 60 steps of 0.1 s sim time (the first ones before a BatteryState arrived may send nothing)
+    assert 50 <= counts['BMS_PackVI'] <= 61, counts
+    assert 10 * (counts['BMS_PackVI'] - 1) <= counts['BMS_CellVoltages'] <= 10 * counts['BMS_PackVI'] + 1, counts
+    assert 4 <= counts['BMS_SOC'] <= 7, counts
