@@ -32,6 +32,18 @@ from ev_sim_ros.contracts import topic_contract  # noqa: E402
 from ev_sim_ros.engine import Engine, Scenario  # noqa: E402
 from ev_sim_ros.messages import stamp_ns  # noqa: E402
 
+# the machine's own timing noise: a plain Python 10 Hz loop, p50/p99/max of |period - 100 ms|
+SLEEP_LOOP = """
+import sys, time
+import numpy as np
+t, nxt = [], time.monotonic()
+for _ in range(int(sys.argv[1])):
+    nxt += 0.1
+    time.sleep(max(0.0, nxt - time.monotonic()))
+    t.append(time.monotonic())
+j = np.abs(np.diff(t) - 0.1) * 1e3
+print(f'{len(t):6d}{np.percentile(j, 50):9.3f}{np.percentile(j, 99):9.3f}{j.max():9.3f}')
+"""
 # one topic per node whose stamps measure its timer
 JITTER_TOPICS = {'driver': 'driver/pedals', 'powertrain': 'powertrain/power', 'vehicle_dynamics': 'vehicle/accel',
                  'battery_pack': 'battery/state'}
@@ -124,7 +136,9 @@ def realtime(seconds: float, tmp: Path) -> None:
     domain = domain_id(39)
     topics = {contract.topic(k).name: contract.topic(k).type for k in JITTER_TOPICS.values()}
     col = Collector(domain, topics, name='jitter_probe')
-    run = Run({n: node_cmd(n) for n in SUBSYSTEMS}, ros_env(domain), tmp)
+    commands = {n: node_cmd(n) for n in SUBSYSTEMS}
+    commands['baseline'] = [sys.executable, '-c', SLEEP_LOOP, str(int(seconds * 10))]
+    run = Run(commands, ros_env(domain), tmp)
     time.sleep(seconds)
     col.close()
     for p in run.procs.values():
@@ -141,6 +155,7 @@ def realtime(seconds: float, tmp: Path) -> None:
         jitter_ms = np.abs(np.diff(stamps[5:]) / 1e6 - 100.0)
         print(f'  {node:18s}{len(stamps):6d}{np.percentile(jitter_ms, 50):9.3f}{np.percentile(jitter_ms, 99):9.3f}'
               f'{jitter_ms.max():9.3f}')
+    print(f'  {"baseline":18s}{run.log("baseline").strip()}  (plain 10 Hz sleep loop, same time, no ROS)')
     usage_table(run, wall)
 
 
