@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -38,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--rate', default=None,
                    help="lockstep sim time at 'max' speed or a real-time factor (1, 10, ...); omitted: real time")
     p.add_argument('--out', type=Path, default=Path('ev_sim_logs'),
-                   help='folder for everything the run writes: the MCAP recording, node logs (default: ev_sim_logs)')
+                   help='folder for all the run writes: MCAP recording, logs/<node>.log (default: ev_sim_logs)')
     p.add_argument('--params-file', type=Path, default=None,
                    help='ROS params file (default: the installed config/ros_params.yaml)')
     p.add_argument('--no-record', action='store_true', help='do not start the MCAP recorder')
@@ -88,7 +89,7 @@ def plan(args: argparse.Namespace) -> dict[str, list[str]]:
     sim = f'use_sim_time:={str(sim_time).lower()}'
     nodes = {name: command(name, *scenario, sim) for name in SUBSYSTEMS}
     if sim_time:
-        waits = [f'wait_for:={n}' for n in observers if n == 'recorder']  # 'wait_for:=' alone: rcl refuses
+        waits = [f'wait_for:={",".join(observers)}'] if observers else []  # 'wait_for:=' alone: rcl refuses
         nodes['sim_clock'] = command('sim_clock', f'rate:={rate}', *waits)
     for name in observers:
         extra = [f'output_dir:={args.out}'] if name == 'recorder' else []
@@ -99,11 +100,23 @@ def plan(args: argparse.Namespace) -> dict[str, list[str]]:
 class Suite:
     """The running node processes; stops them all, each within STOP_TIMEOUT_S."""
 
-    def __init__(self, commands: dict[str, list[str]], env: dict[str, str]) -> None:
+    def __init__(self, commands: dict[str, list[str]], env: dict[str, str], log_dir: Path) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
+        self._copiers: list[threading.Thread] = []
+        log_dir.mkdir(parents=True, exist_ok=True)
         for name, cmd in commands.items():
             # own session: a terminal's Ctrl-C reaches bringup only, which forwards it once
-            self.procs[name] = subprocess.Popen(cmd, env=env, start_new_session=True)
+            proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT)
+            self.procs[name] = proc
+            copier = threading.Thread(target=_copy, args=(proc.stdout, log_dir / f'{name}.log'), daemon=True)
+            copier.start()
+            self._copiers.append(copier)
+
+    def flush(self) -> None:
+        """Wait until every node's output is in its log file."""
+        for copier in self._copiers:
+            copier.join(2.0)
 
     def exited(self) -> dict[str, int]:
         """Name -> exit status of the processes that have ended."""
@@ -124,6 +137,16 @@ class Suite:
                 self.procs[n].kill()
                 self.procs[n].wait()
         return {n: self.procs[n].returncode for n in targets}
+
+
+def _copy(stream, path: Path) -> None:
+    """Copy a node's output to the terminal and to its log file, line by line."""
+    with open(path, 'wb') as log:
+        for line in iter(stream.readline, b''):
+            log.write(line)
+            log.flush()
+            sys.stderr.buffer.write(line)
+            sys.stderr.flush()
 
 
 def _failed(status: dict[str, int], allow_zero: bool) -> tuple[str, int] | None:
@@ -148,13 +171,14 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     mode = f'lockstep sim time at rate {args.rate}' if sim_time else 'real time (Ctrl-C to stop)'
     print(f'ev-sim bringup: starting {", ".join(commands)} in {mode}', file=sys.stderr)
-    suite = Suite(commands, env)
+    suite = Suite(commands, env, args.out / 'logs')
     drive = [*SUBSYSTEMS, 'sim_clock'] if sim_time else list(SUBSYSTEMS)
     try:
         while True:
             time.sleep(0.05)
             if stop_signal:
                 suite.stop()
+                suite.flush()
                 print(f'ev-sim bringup: stopped by {signal.Signals(stop_signal[0]).name}', file=sys.stderr)
                 return 0
             status = suite.exited()
@@ -164,9 +188,13 @@ def run(args: argparse.Namespace) -> int:
                 print(f'ev-sim bringup: node {name} exited with status {rc}: stopping the others',
                       file=sys.stderr)
                 suite.stop()
+                suite.flush()
                 return 1
             if sim_time and 'sim_clock' in status:
-                return _finish(suite, drive, stop_signal)
+                code = _finish(suite, drive, stop_signal)
+                if code == 0:
+                    _summary(args.out)
+                return code
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -195,5 +223,12 @@ def _finish(suite: Suite, drive: list[str], stop_signal: list[int]) -> int:
         name, rc = next(iter(bad.items())) if bad else (late[0], suite.procs[late[0]].returncode)
         print(f'ev-sim bringup: node {name} ended with status {rc}', file=sys.stderr)
         return 1
-    print('ev-sim bringup: drive complete', file=sys.stderr)
+    suite.flush()
     return 0
+
+
+def _summary(out: Path) -> None:
+    recordings = sorted(out.glob('*.mcap'), key=lambda p: p.stat().st_mtime)
+    print(f'ev-sim bringup: drive complete; node logs in {out / "logs"}', file=sys.stderr)
+    if recordings:
+        print(f'ev-sim bringup: recording {recordings[-1]}', file=sys.stderr)
