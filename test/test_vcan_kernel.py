@@ -77,9 +77,9 @@ def test_periods_match_the_dbc_cycle_times(kernel_run):
         report.append(f'{name:22s} cycle {cycle * 1e3:6.0f} ms  n={len(t):5d}  |err| p50 {p50 * 1e3:6.2f} ms'
                       f'  p99 {np.percentile(err, 99) * 1e3:7.2f} ms  within ±5 ms {np.mean(err <= PERIOD_TOL_S):6.1%}'
                       f'  grid drift {drift * 1e3:5.2f} ms')
-        guards.append(p50 <= 2 * PERIOD_TOL_S)  # per message; the bound itself is over all periods
-        if len(t) >= 100:  # absolute deadlines: late frames do not shift the rest (the 1 s frames are too few)
-            guards.append(drift <= DRIFT_TOL_S)
+        if len(t) >= 100:  # per-message guards; the 1 s frames are too few for statistics (~20 periods)
+            guards.append(p50 <= 2 * PERIOD_TOL_S)
+            guards.append(drift <= DRIFT_TOL_S)  # absolute deadlines: late frames do not shift the rest
         errors.append(err)
     every = np.concatenate(errors)
     within = float(np.mean(every <= PERIOD_TOL_S))
