@@ -137,12 +137,13 @@ def realtime(seconds: float, tmp: Path) -> None:
     topics = {contract.topic(k).name: contract.topic(k).type for k in JITTER_TOPICS.values()}
     col = Collector(domain, topics, name='jitter_probe')
     commands = {n: node_cmd(n) for n in SUBSYSTEMS}
-    commands['baseline'] = [sys.executable, '-c', SLEEP_LOOP, str(int(seconds * 10))]
+    commands['baseline'] = [sys.executable, '-c', SLEEP_LOOP, str(int(seconds * 10) - 30)]  # ends before the rest
     run = Run(commands, ros_env(domain), tmp)
     time.sleep(seconds)
     col.close()
-    for p in run.procs.values():
-        p.send_signal(signal.SIGINT)
+    for name, p in run.procs.items():
+        if name != 'baseline':
+            p.send_signal(signal.SIGINT)
     run.wait(10.0)
     wall = time.monotonic() - run.started
     print(f'Real time, {seconds:.0f} s, 10 Hz wall-clock timers (period jitter = stamp difference - 100 ms)')
