@@ -164,11 +164,15 @@ def exact_cdr(type_string: str, data: bytes) -> bytes:
     ``rmw_serialize`` sizes its buffer by the estimate, which counts alignment for *empty*
     sequences of 8-byte numbers (e.g. JointState.velocity) that the encoder never writes; the
     extra bytes at the end are uninitialized, and strict readers (rosbags) refuse them. Messages
-    taken from DDS (the recorder's raw subscriptions) already have the exact length.
+    taken from DDS (the recorder's raw subscriptions) already have the exact length. Without the
+    ``rosbags`` package (used to find the end) the bytes are returned as they are.
     """
     if not _has_wide_sequence(type_string):
         return data
-    store = _typestore(type_string)
+    try:
+        store = _typestore(type_string)
+    except ImportError:
+        return data
     msgdef = store.get_msgdef(type_string)
     decode = msgdef.deserialize_cdr_le if data[1] == 1 else msgdef.deserialize_cdr_be
     _msg, end = decode(data[4:], 0, msgdef.cls, store)
