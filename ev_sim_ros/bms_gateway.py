@@ -96,7 +96,7 @@ class Gateway:
         self._warn_every_s = warn_every_s
         self._next_open = -math.inf
         self._open_failures = 0
-        self._last_warn = -math.inf
+        self._last_warn: dict[str, float] = {}
         self._lock = threading.Lock()
         self._seen: dict[str, float] = {}
         self._due: dict[str, float] = {}
@@ -204,13 +204,13 @@ class Gateway:
         frame = self.codec.encode(name, sample, timestamp=stamp)
         if frame.clamped:
             self.stats.clamped += 1
-            self._warn(f'{name}: {", ".join(frame.clamped)} outside the DBC range, sent clamped and flagged')
+            self._warn('clamped', f'{name}: {", ".join(frame.clamped)} outside the DBC range, sent clamped and flagged')
         try:
             bus.send(frame.message, timeout=0)
         except can.CanOperationError as exc:
             if getattr(exc, 'error_code', None) in QUEUE_FULL or 'buffer' in str(exc).lower():
                 self.stats.queue_full += 1
-                self._warn(f'CAN transmit queue full: {self.stats.queue_full} frames dropped so far')
+                self._warn('queue', f'CAN transmit queue full: {self.stats.queue_full} frames dropped so far')
                 return
             self._bus_failed(exc)
             return
@@ -220,10 +220,11 @@ class Gateway:
         self.stats.sent += 1
         self.stats.per_message[name] += 1
 
-    def _warn(self, text: str) -> None:
+    def _warn(self, kind: str, text: str) -> None:
+        """Log ``text`` unless a warning of the same kind went out less than ``warn_every_s`` ago."""
         now = time.monotonic()
-        if now - self._last_warn >= self._warn_every_s:
-            self._last_warn = now
+        if now - self._last_warn.get(kind, -math.inf) >= self._warn_every_s:
+            self._last_warn[kind] = now
             if self._log:
                 self._log.warning(text)
 
