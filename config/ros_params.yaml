@@ -1,7 +1,8 @@
 # ROS 2 parameters of the ev_sim_ros nodes, loaded by launch/ev_sim.launch.py and `ev-sim bringup`
 # (`--ros-args --params-file`). Every parameter is declared by its node with a descriptor
 # (`ros2 param describe <node> <name>` shows description, unit and range).
-# Launch arguments and bringup options override these values.
+# Launch arguments and bringup options override these values; they are wildcard (/**) overrides, and
+# a node's own section would win over them, so everything they set lives in the /** section.
 
 /**:                                   # shared by every node (recorder and gateway read the scenario too)
   ros__parameters:
@@ -14,6 +15,10 @@
     seed: 1                           # random seed of the cell-to-cell spread
     stale_after_periods: 3            # real time: inputs older than 3 periods (0.3 s) are stale
     qos_depth: 10                     # history depth of the reliable topics
+    # sim_clock (here, not in a sim_clock section, so that launch arguments and bringup options,
+    # which are wildcard overrides, take precedence over them)
+    rate: max                         # 'max' or a real-time factor such as '1' or '10'
+    wait_for: ''                      # comma-separated observer nodes to wait for before step 0
 
 driver:
   ros__parameters:
@@ -31,6 +36,4 @@ battery_pack:
 
 sim_clock:
   ros__parameters:
-    rate: max                         # 'max' or a real-time factor such as '1' or '10'
-    wait_for: ''                      # comma-separated observer nodes to wait for before step 0
     repeat_s: 1.0                     # [s] republish /clock after this long without progress

@@ -136,3 +136,14 @@ def test_a_bad_parameter_stops_the_run_at_start(tmp_path):
     text = err.read_text()
     assert "battery_pack: error: parameter 'soh' = 3.0 is out of range [0.5, 1]" in text
     assert 'node battery_pack exited with status 2' in text
+
+
+@pytest.mark.ros
+def test_rate_paces_the_clock_at_the_real_time_factor(tmp_path):
+    """--rate 10 overrides the params file's 'max' and sim_clock never runs ahead of 10x."""
+    proc, err = _start(tmp_path, domain_id(24), '--rate', '10', '--duration-s', '10', '--no-record', '--no-can')
+    assert proc.wait(300) == 0, err.read_text()[-3000:]
+    text = err.read_text()
+    assert 'stepping at 10x real time' in text
+    factor = float(text.split('s wall: ')[1].split('x real time')[0])
+    assert 0.0 < factor <= 10.2
