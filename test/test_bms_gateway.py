@@ -1,6 +1,7 @@
 """The BMS gateway on python-can's ``virtual`` interface: mapping, schedule, stale flag, fault paths."""
 
 import errno
+import os
 import time
 
 import can
@@ -91,6 +92,13 @@ def drain(bus):
 
 def frames_of(codec, frames, name):
     return [codec.decode(m) for m in frames if m.arbitration_id == codec.specs[name].frame_id]
+
+
+@pytest.fixture
+def ros_domain(monkeypatch):
+    """DDS on loopback in a domain of this work's range (100-129), for the in-process node tests."""
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(100 + os.getpid() % 30))
 
 
 @pytest.fixture
@@ -235,7 +243,7 @@ def test_sim_time_steps_send_every_slot(channel):
     assert len(pages) == 101
 
 
-def test_node_on_virtual_bus():
+def test_node_on_virtual_bus(ros_domain):
     """The rclpy node end to end, in one process (python-can's virtual bus is in-process only)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -268,7 +276,7 @@ def test_node_on_virtual_bus():
     assert seen == set(codec.specs)
 
 
-def test_node_under_sim_time_follows_the_clock():
+def test_node_under_sim_time_follows_the_clock(ros_domain):
     """With use_sim_time the frames follow /clock: 100 ms of sim time -> one BMS_PackVI, whatever the wall."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
