@@ -43,6 +43,7 @@ setup(
         'mcap-ros2-support>=0.5',
         'zstandard>=0.21',
         'tqdm>=4.60',
+        'rosbags>=0.11',
     ],
     extras_require={
         'ros': [
@@ -52,7 +53,6 @@ setup(
         'test': [
             'pytest>=7',
             'ruff>=0.5',
-            'rosbags>=0.11',
             'patchelf>=0.17',
             'colcon-common-extensions>=0.3',
             'colcon-ros>=0.5',
