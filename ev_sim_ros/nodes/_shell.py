@@ -9,8 +9,9 @@ msg_defs/topics.yaml and runs in one of two modes:
   inputs older than ``stale_after_periods`` periods give the node's safe output (logged once);
 * lockstep (``use_sim_time`` true): ``/clock`` from ``sim_clock`` reading k * period allows step
   k; the node computes it from its inputs stamped k-1 (matched by stamp, buffered until all have
-  arrived, whatever order DDS delivers them in), publishes it stamped k and ends after the cycle's
-  last step. ``sim_clock`` advances only when every node has published the step.
+  arrived, whatever order DDS delivers them in) and publishes it stamped k. ``sim_clock`` advances
+  only when every node has published the step; after the cycle's last step the node exits 0 once
+  sim_clock, which has then seen every node's last step, has left the graph.
 
 A malformed or out-of-range input is logged once per kind and ignored.
 """
