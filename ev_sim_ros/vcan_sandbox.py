@@ -4,7 +4,7 @@ Many kernels (this project's CI, WSL2, most container runners) are built without
 so ``vcan0`` cannot exist there. This harness boots Debian's ``user-mode-linux`` kernel as an
 ordinary process, with the host's root filesystem mounted read-write through hostfs: the project's
 venv, python-can and ``candump`` all run inside unchanged. Recipe (verified on Debian 12, x86_64,
-see docs/can.md):
+see msg_defs/CAN.md):
 
 1. a private apt sources list naming Debian *forky* on the mirror the machine's own apt sources
    use (bookworm's and trixie's UML die at start on AMX CPUs; forky's 7.2 works), and a second

@@ -93,7 +93,7 @@ def test_periods_match_the_dbc_cycle_times(kernel_run):
     (out / 'periods.txt').write_text(text + '\n')
     print('\n' + text)
     # Periods off by more than 5 ms come from stalls of the host (a plain sleep loop on the host shows
-    # them too, see docs/can.md); the bulk of the periods must be within the bound.
+    # them too, see msg_defs/CAN.md); the bulk of the periods must be within the bound.
     assert all(guards), text
     assert np.percentile(every, 50) <= PERIOD_TOL_S and within >= 0.5, text
 

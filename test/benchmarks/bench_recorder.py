@@ -9,7 +9,7 @@
 4. ``ev-sim replay`` of a recorded drive (both plans): achieved time scale at --rate 10 and at
    --rate 0 (as fast as possible), with no subscriber.
 
-Usage: python benchmarks/bench_recorder.py [--duration-s 300] [--cycle udds]
+Usage: python test/benchmarks/bench_recorder.py [--duration-s 300] [--cycle udds]
 """
 
 from __future__ import annotations

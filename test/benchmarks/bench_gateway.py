@@ -9,7 +9,7 @@ With ``--ros S`` it also runs the real node natively for S seconds (bms_gateway 
 interface, the battery_pack node driven by test/can_pack_driver.py) and prints the gateway process's
 CPU share from /proc/<pid>/stat, next to the battery_pack process's as the baseline.
 
-Usage: python benchmarks/bench_gateway.py [--seconds S] [--ros S]
+Usage: python test/benchmarks/bench_gateway.py [--seconds S] [--ros S]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import can
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cpu_s(pid: int) -> float:
