@@ -44,6 +44,7 @@ setup(
         'zstandard>=0.21',
         'tqdm>=4.60',
         'rosbags>=0.11',
+        'patchelf>=0.17',
     ],
     extras_require={
         'ros': [
@@ -53,7 +54,6 @@ setup(
         'test': [
             'pytest>=7',
             'ruff>=0.5',
-            'patchelf>=0.17',
             'colcon-common-extensions>=0.3',
             'colcon-ros>=0.5',
         ],
