@@ -29,6 +29,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -349,8 +350,26 @@ def run_node(name: str, factory: Callable[[], Node], args: list[str] | None = No
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():
+            raise  # a real rcl failure; otherwise a signal shut the context down mid-wait
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def spin_until_stopped(node: Node) -> None:
+    """``rclpy.spin`` until Ctrl-C/SIGTERM, for the observer nodes.
+
+    A signal shuts the context down from rclpy's handler; if that lands while the executor builds
+    its wait set, rcl refuses it with an RCLError. That is a stop, not a failure.
+    """
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():
+            raise

@@ -12,12 +12,12 @@ import sys
 
 import can
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from ev_sim_ros.bms_gateway import INPUTS, Gateway, WallScheduler
 from ev_sim_ros.can_codec import CanCodec
 from ev_sim_ros.contracts import message_class, topic_contract
+from ev_sim_ros.nodes._shell import spin_until_stopped
 
 NODE = 'bms_gateway'
 
@@ -82,9 +82,7 @@ def main(args=None) -> None:
     rclpy.init(args=args)
     node = BmsGatewayNode()
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_stopped(node)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

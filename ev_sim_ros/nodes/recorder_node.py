@@ -14,7 +14,6 @@ from pathlib import Path
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -23,7 +22,7 @@ from ev_sim_ros.contracts import message_class
 from ev_sim_ros.errors import EvSimError, UserError
 from ev_sim_ros.logs import SCENARIO_RECORD
 from ev_sim_ros.mcap_writer import Rosbag2McapWriter, qos_from_rclpy
-from ev_sim_ros.nodes._shell import declare
+from ev_sim_ros.nodes._shell import declare, spin_until_stopped
 from ev_sim_ros.sampling import PlanRecorder, resolve_plan
 
 # The scenario parameters are the suite's own (same names, defaults and ranges as the subsystem nodes),
@@ -119,9 +118,7 @@ def main(args: list[str] | None = None) -> int:
     status = 0
     try:
         node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_stopped(node)
     except EvSimError as exc:
         print(f'recorder: error: {exc}', file=sys.stderr)
         status = 1 if node is not None else 2
