@@ -25,6 +25,7 @@ SUBSYSTEMS = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
 STOP_TIMEOUT_S = 2.0          # each node must end this long after SIGINT, else it is killed
 FINISH_TIMEOUT_S = 10.0       # sim time: the nodes' own end after sim_clock's
 OBSERVER_GRACE_S = 1.0        # sim time: observers keep receiving this long after the drive ends
+CAN_CHANNEL = 'vcan0'         # the gateway's default channel (config/ros_params.yaml)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -94,6 +95,10 @@ def plan(args: argparse.Namespace) -> dict[str, list[str]]:
     for name in observers:
         extra = [f'output_dir:={args.out}'] if name == 'recorder' else []
         nodes[name] = command(name, *scenario, sim, *extra)
+    if 'bms_gateway' in observers and (Path('/sys/class/net') / CAN_CHANNEL).exists():
+        # the bus as candump -L would log it, beside the recording (python-can's own logger)
+        nodes['can_logger'] = [sys.executable, '-m', 'can.logger', '-i', 'socketcan', '-c', CAN_CHANNEL,
+                               '-f', str(args.out / f'{CAN_CHANNEL}.log')]
     return nodes
 
 
@@ -228,7 +233,21 @@ def _finish(suite: Suite, drive: list[str], stop_signal: list[int]) -> int:
 
 
 def _summary(out: Path) -> None:
+    """Where the drive's files are, and the pack's headline figures from the recording."""
     recordings = sorted(out.glob('*.mcap'), key=lambda p: p.stat().st_mtime)
     print(f'ev-sim bringup: drive complete; node logs in {out / "logs"}', file=sys.stderr)
     if recordings:
-        print(f'ev-sim bringup: recording {recordings[-1]}', file=sys.stderr)
+        from ev_sim_ros import logs
+
+        s = logs.load_signals(recordings[-1])
+        t, soc = s['pack_voltage_v'][0], s['soc'][1]
+        print(f'ev-sim bringup: recording {recordings[-1]}: {t[-1]:.1f} s, SOC {100 * soc[0]:.2f} % -> '
+              f'{100 * soc[-1]:.2f} %, pack voltage {s["pack_voltage_v"][1].min():.1f}-'
+              f'{s["pack_voltage_v"][1].max():.1f} V, max pack temperature '
+              f'{s["pack_temperature_c"][1].max():.2f} degC', file=sys.stderr)
+    bus_log = out / f'{CAN_CHANNEL}.log'
+    if bus_log.is_file():
+        with open(bus_log, encoding='utf-8') as f:
+            frames = sum(1 for _ in f)
+        print(f'ev-sim bringup: CAN bus log {bus_log}: {frames} frames (decode: ev-sim can-decode {bus_log})',
+              file=sys.stderr)
