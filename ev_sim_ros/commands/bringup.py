@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -96,10 +98,15 @@ def plan(args: argparse.Namespace) -> dict[str, list[str]]:
         extra = [f'output_dir:={args.out}'] if name == 'recorder' else []
         nodes[name] = command(name, *scenario, sim, *extra)
     if 'bms_gateway' in observers and (Path('/sys/class/net') / CAN_CHANNEL).exists():
-        # the bus as candump -L would log it, beside the recording (python-can's own logger)
-        nodes['can_logger'] = [sys.executable, '-m', 'can.logger', '-i', 'socketcan', '-c', CAN_CHANNEL,
-                               '-f', str(args.out / f'{CAN_CHANNEL}.log')]
+        nodes = {'can_logger': _bus_logger(args.out / f'{CAN_CHANNEL}.log'), **nodes}  # first: sees every frame
     return nodes
+
+
+def _bus_logger(path: Path) -> list[str]:
+    """Log the bus in candump -L format: can-utils' candump where installed, else python-can's logger."""
+    if shutil.which('candump'):
+        return ['sh', '-c', f'exec candump -L {CAN_CHANNEL} > {shlex.quote(str(path))}']
+    return [sys.executable, '-m', 'can.logger', '-i', 'socketcan', '-c', CAN_CHANNEL, '-f', str(path)]
 
 
 class Suite:
