@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from ev_sim_ros.errors import UserError
+from ev_sim_ros.errors import EvSimError, UserError
 from ev_sim_ros.resources import config_path
 
 SUBSYSTEMS = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
@@ -50,15 +50,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _rate(text: str | None) -> str | None:
-    if text is None or text.lower() == 'max':
-        return None if text is None else 'max'
+    """The sim_clock ``rate`` parameter for ``--rate`` (None: real time), checked as sim_clock checks it."""
+    if text is None:
+        return None
+    from ev_sim_ros.nodes.sim_clock_node import parse_rate
+
     try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value > 0.0:
-        raise UserError(f"--rate {text!r}: give 'max' or a positive real-time factor such as 1 or 10")
-    return repr(value)
+        value = parse_rate(text)
+    except EvSimError as exc:
+        raise UserError(f'--rate: {exc}') from None
+    return 'max' if value == 0.0 else repr(value)
 
 
 def _has_module(name: str) -> bool:
