@@ -29,7 +29,8 @@ def _load(module: str):
 
 def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser with every available sub-command."""
-    parser = argparse.ArgumentParser(prog='ev-sim', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog='ev-sim', description='EV battery-management bus emulator: run drives '
+                                     'in-process or as ROS 2 nodes, compare, replay, decode CAN.')
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
     for name, module in COMMANDS.items():
         try:
