@@ -106,7 +106,8 @@ def plan(args: argparse.Namespace) -> dict[str, list[str]]:
 def _bus_logger(path: Path) -> list[str]:
     """Log the bus in candump -L format: can-utils' candump where installed, else python-can's logger."""
     if shutil.which('candump'):
-        return ['sh', '-c', f'exec candump -L {CAN_CHANNEL} > {shlex.quote(str(path))}']
+        # a large receive buffer (-r): lockstep at max rate sends frames in bursts
+        return ['sh', '-c', f'exec candump -L -r 33554432 {CAN_CHANNEL} > {shlex.quote(str(path))}']
     return [sys.executable, '-m', 'can.logger', '-i', 'socketcan', '-c', CAN_CHANNEL, '-f', str(path)]
 
 
