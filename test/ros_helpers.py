@@ -10,18 +10,17 @@ import sys
 import time
 from pathlib import Path
 
+from node_suite import SUBSYSTEMS
+from node_suite import ros_env as node_ros_env
+
 HERE = Path(__file__).resolve().parent
 # This work's ROS_DOMAIN_ID range is 130..159; each test takes the next one.
 _DOMAINS = itertools.cycle(range(130 + os.getpid() % 30, 160))
 
 
 def ros_env(domain: int | None = None) -> dict[str, str]:
-    """Environment for a ROS process that stays on loopback in its own domain."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain if domain is not None else next(_DOMAINS))
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
+    """Environment for a ROS process that stays on loopback in its own domain (the next one by default)."""
+    return node_ros_env(domain if domain is not None else next(_DOMAINS))
 
 
 def start_recorder(env: dict[str, str], **params: object) -> subprocess.Popen:
@@ -56,7 +55,7 @@ def wait_for_file(folder: Path, timeout: float = 60.0) -> Path:
     raise TimeoutError(f'no MCAP file appeared in {folder}')
 
 
-SUITE_NODES = ('driver', 'powertrain', 'vehicle_dynamics', 'battery_pack')
+SUITE_NODES = SUBSYSTEMS
 
 
 def run_suite(env: dict[str, str], cycle: str, duration_s: float, timeout: float = 600.0) -> None:
