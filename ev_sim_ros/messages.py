@@ -11,6 +11,7 @@ from __future__ import annotations
 import array
 import math
 from collections.abc import Sequence
+from dataclasses import fields
 
 import numpy as np
 
@@ -26,11 +27,17 @@ from ev_sim_ros.model.signals import (
 )
 
 NS_PER_S = 1_000_000_000
-PEDAL_NAMES = ('accelerator_pedal', 'brake_pedal')
-POWER_NAMES = ('dc_power_w', 'motor_inverter_loss_w', 'gear_loss_w')
-LIMIT_NAMES = ('charge_current_limit_a', 'discharge_current_limit_a', 'charge_power_limit_w',
-               'discharge_power_limit_w')
-FAULT_NAMES = ('over_voltage', 'under_voltage', 'over_temperature', 'over_current', 'low_soc')
+
+
+def _joint_names(key: str) -> tuple[str, ...]:
+    return tuple(topic_contract().topic(key).fields['name'])
+
+
+# the JointState names of the contract (msg_defs/topics.yaml), and the model's fault flags
+PEDAL_NAMES = _joint_names('driver/pedals')
+POWER_NAMES = _joint_names('powertrain/power')
+LIMIT_NAMES = _joint_names('battery/limits')
+FAULT_NAMES = tuple(f.name for f in fields(PackFaults))
 TECHNOLOGY = {'nmc': 'POWER_SUPPLY_TECHNOLOGY_LION', 'lfp': 'POWER_SUPPLY_TECHNOLOGY_LIFE'}
 
 
@@ -135,7 +142,7 @@ class PowertrainEncoder:
 
     def __init__(self) -> None:
         self.motor = _new('powertrain/motor')
-        self.motor.name = ['motor']
+        self.motor.name = list(_joint_names('powertrain/motor'))
         self.traction = _new('powertrain/traction_force')
         self.brake = _new('powertrain/brake_force')
         self.power = _new('powertrain/power')
