@@ -20,6 +20,9 @@ from ev_sim_ros.messages import InputError, driver_status_from_msg, period_ns, s
 from ev_sim_ros.nodes._shell import LOCKSTEP_NODES, StartError, declare, qos, run_node
 
 SETTLE_S = 0.3  # after discovery, let endpoint matching finish before step 0
+# Observers (recorder, gateway) are seen in the graph only by their /clock subscription; the topics they
+# record are matched a little later, and a loaded machine needs longer, so they get a wider margin.
+OBSERVER_SETTLE_S = 2.0
 
 
 def parse_rate(text: str) -> float:
@@ -129,7 +132,7 @@ class SimClockNode(Node):
             if self._ready_at is None:
                 if self._ready():
                     self._ready_at = now
-            elif now - self._ready_at >= SETTLE_S:
+            elif now - self._ready_at >= (OBSERVER_SETTLE_S if self.observers else SETTLE_S):
                 rate = 'max' if self.rtf == 0.0 else f'{self.rtf:g}x real time'
                 self.get_logger().info(f'all nodes connected: stepping at {rate}')
                 self._t0 = now
