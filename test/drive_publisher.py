@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from ev_sim_ros.contracts import message_class, topic_contract
@@ -98,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             print(k, flush=True)
         if args.rate > 0:
             time.sleep(max(0.0, t0 + (k - args.start_step + 1) / args.rate - time.monotonic()))
+    for pub in pubs.values():  # reliable: stay until every subscriber has every message (retransmissions)
+        pub.wait_for_all_acked(Duration(seconds=60))
     end = time.monotonic() + args.hold_s
     while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)

@@ -23,6 +23,7 @@ from ev_sim_ros.can_codec import CanCodec
 HERE = Path(__file__).resolve().parent
 DURATION_S = 20.0
 PERIOD_TOL_S = 0.005
+SUBSCRIBERS_SETTLE_S = 2.0  # the in-guest recorder lags the gateway by up to 2 s (see unmatched)
 DRIFT_TOL_S = 0.02  # a sleep-relative scheduler drifts by its loop time every period: 100+ ms over the run
 GUEST_NICE = -10  # the guest's one CPU ahead of other work on the host, where allowed (root)
 
@@ -153,7 +154,9 @@ def unmatched(frames, published, same) -> list:
 def test_decoded_values_equal_the_published_ones(kernel_run):
     codec, frames, published, run, _out = kernel_run
     groups = by_message(codec, frames)
-    first = published[0]['t']
+    # The gateway and the in-guest BatteryState recorder each start receiving at their own moment, up to
+    # seconds apart on a busy CPU: the comparison starts once both have surely seen the pack.
+    first = published[0]['t'] + SUBSCRIBERS_SETTLE_S
     checks = {
         'BMS_PackVI': lambda d, p: matches(codec, d, p, {'PackVoltage': ('voltage', 1.0),
                                                          'PackCurrent': ('current', 1.0)}),
