@@ -9,6 +9,7 @@ reproduces these numbers; :class:`Engine` is also the test oracle for it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -82,16 +83,15 @@ def build_battery_pack(s: Scenario) -> BatteryPack:
                        seed=s.seed, temp0_c=s.pack_temp0_c, lumped=s.lumped, dt_s=s.cycle.step_s)
 
 
+@cache
 def _voltage_precision() -> type:
     spec = topic_contract().topic('battery/state').fields['voltage']
     return np.float32 if spec.get('precision') == 'float32' else float
 
 
-def message_voltage(voltage_v: float, _cast: list = []) -> float:  # noqa: B006 - cached cast
+def message_voltage(voltage_v: float) -> float:
     """The pack voltage as the powertrain receives it on battery/state (float32 on the wire)."""
-    if not _cast:
-        _cast.append(_voltage_precision())
-    return float(_cast[0](voltage_v))
+    return float(_voltage_precision()(voltage_v))
 
 
 SIGNALS = (
